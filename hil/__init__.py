@@ -1,0 +1,1 @@
+"""The harness: scenarios, launching and supervising runs, campaigns, judging, reports, the `avgs` command."""

@@ -1,0 +1,1 @@
+"""Mars surfaces: feature models, presets, elevation models, shading and hazard truth."""
