@@ -25,7 +25,7 @@ class DescentContour:
 
     top_speed_mps: float = param(60.0, unit="m/s", min=5.0, max=200.0,
                                  doc="speed held above the deceleration branch")
-    decel_mps2: float = param(2.8, unit="m/s^2", min=0.2, max=10.0,
+    decel_mps2: float = param(3.25, unit="m/s^2", min=0.2, max=10.0,
                               doc="constant deceleration of the lower branch")
     const_velocity_alt_m: float = param(15.0, unit="m", min=1.0, max=100.0,
                                         doc="altitude where the constant-velocity phase starts")

@@ -1,0 +1,667 @@
+"""The AVGS guidance state machine: one pure step per cycle, from inputs to commands and events.
+
+`step(state, inputs, params) -> (state, commands, events)` does, each cycle
+(about 1 s of vehicle time): predict the impact point from the vehicle state
+with the steering bias taken out; check the scan that answers the outstanding
+request; score its subframes, choose the site (with hysteresis) and map it to
+the surface with the camera pose at exposure; plan the bias toward it; place
+the next scan by the anchoring rule. Modes:
+
+- STANDBY  above the activation altitude: nothing is commanded.
+- ACQUIRE  the first scan, centred on the predicted impact point (PIP).
+- TRACK    a decision on each scan that passes its checks; the bias plan in between.
+- LOCKED   below the lock altitude: no more steering, zero bias, no scans.
+- FALLBACK stale or missing vehicle state, a late, missing or bad scan, no
+           prediction: never a steering bias; back to TRACK on good inputs.
+- LANDED   the vehicle reports touchdown.
+
+No clock, no I/O: time is `inputs.now_us` (vehicle time), so the same step runs
+in lockstep simulation, real-time HIL and tests, with the same results.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import numpy.typing as npt
+
+from avgs_fsw.core.choice import choose
+from avgs_fsw.core.contour import DescentContour
+from avgs_fsw.core.contrast import digital_foms
+from avgs_fsw.core.geometry import (
+    CameraPose,
+    anchored_request,
+    centered_request,
+    footprint_centers,
+    ground_to_tan,
+    half_width_tan_for,
+    ray_to_ground,
+)
+from avgs_fsw.core.impact import ImpactPrediction, bias_free_velocity, predict_impact
+from avgs_fsw.core.labrating import LabRatingParams, lab_ratings
+from avgs_fsw.core.rotation import NADIR_NORTH_UP_Q, Quat, matrix_to_quat, quat_multiply
+from avgs_fsw.core.scan import SCAN_FORMAT_VERSION, Scan, ScanRequest
+from avgs_fsw.core.steering import (
+    BiasPlan,
+    SteeringLimits,
+    bias_at,
+    plan_bias,
+    remaining_displacement,
+)
+from avgs_fsw.core.vehicle import VehicleState
+from avgs_fsw.errors import InputError, ParamError
+from avgs_fsw.params import param
+
+log = logging.getLogger(__name__)
+
+_US = 1_000_000
+_NEAR_NADIR_TAN = math.tan(math.radians(0.5))
+
+
+class Mode(enum.Enum):
+    """The guidance modes (see the module docstring)."""
+
+    STANDBY = "standby"
+    ACQUIRE = "acquire"
+    TRACK = "track"
+    LOCKED = "locked"
+    FALLBACK = "fallback"
+    LANDED = "landed"
+
+
+@dataclass(frozen=True, slots=True)
+class GuidanceParams:
+    """Everything the guidance step is configured with."""
+
+    activation_alt_m: float = param(1000.0, unit="m", min=1.0, max=100000.0,
+                                    doc="altitude above the ground where site selection starts")
+    lock_alt_m: float = param(15.0, unit="m", min=0.0, max=10000.0,
+                              doc="below this altitude steering stops (bias zero)")
+    landed_alt_m: float | None = param(None, unit="m", min=0.0, max=100.0,
+                                       doc="altitude taken as touchdown; unset: trust the landed flag only")
+    sfv_full_deg: float = param(20.0, unit="deg", min=0.1, max=120.0,
+                                doc="scanned field of view, full angle (353 m across at 1000 m)")
+    tfv_full_deg: float = param(60.0, unit="deg", min=0.2, max=170.0,
+                                doc="total field of view, full angle about the boresight; "
+                                    "scan centres and sites outside it are refused")
+    grid: tuple[int, int] = param((3, 3), unit="subframe", min=1, max=15, doc="rows, columns of the scan")
+    samples: tuple[int, int] = param((100, 100), unit="sample", min=2, max=4096,
+                                     doc="lines, elements of each subframe")
+    fom: str = param("digital", choices=("digital", "lab"), doc="figure of merit")
+    rule: str = param("row-column", choices=("min", "row-column"), doc="site choice rule")
+    hysteresis_margin: float = param(0.0, unit="1", min=0.0, max=10.0,
+                                     doc="keep the current site unless another is better by this "
+                                         "fraction of its score (0: the paper's rule)")
+    normalized_fom: bool = param(True, doc="digital figure of merit per sample")
+    lab: LabRatingParams = param(LabRatingParams(), doc="lab rating weights and filters")
+    steering: SteeringLimits = param(SteeringLimits(), doc="bias velocity limits")
+    contour: DescentContour = param(DescentContour(), doc="descent contour (impact prediction)")
+    predict_step_s: float = param(0.5, unit="s", min=0.01, max=5.0, doc="impact prediction RK4 step")
+    thrust_accel_min_mps2: float = param(0.0, unit="m/s^2", min=0.0, max=100.0,
+                                         doc="lowest thrust acceleration in the prediction")
+    thrust_accel_max_mps2: float = param(20.0, unit="m/s^2", min=0.0, max=1000.0,
+                                         doc="highest thrust acceleration in the prediction")
+    state_timeout_s: float = param(0.5, unit="s", min=0.0, max=60.0,
+                                   doc="vehicle state older than this is stale")
+    scan_timeout_s: float = param(2.5, unit="s", min=0.0, max=60.0,
+                                  doc="a request unanswered for this long is late; it is asked again")
+    scan_max_age_s: float = param(2.5, unit="s", min=0.0, max=60.0,
+                                  doc="a scan exposed longer ago than this is refused")
+    placement_lead_s: float = param(1.0, unit="s", min=0.0, max=10.0,
+                                    doc="how long after the decision the next scan is exposed (the cycle "
+                                        "period when the executive scans at the start of the next cycle); "
+                                        "the scan is placed for the pose then")
+    steer: bool = param(True, doc="command the bias and landing target (false: unguided, observe only)")
+    point_gimbal: bool = param(False, doc="point a gimbal at each scan (false: place scans "
+                                          "electronically in the total field of view)")
+    mount_q_wxyz: tuple[float, float, float, float] = param(
+        NADIR_NORTH_UP_Q, unit="", min=-1.0, max=1.0,
+        doc="camera-to-body rotation of a fixed camera (default: boresight along body z, "
+            "image up along body x)")
+    fallback_zero_bias: bool = param(True, doc="command a zero bias in fallback (false: send nothing)")
+
+    def __post_init__(self) -> None:
+        if not self.lock_alt_m < self.activation_alt_m:
+            raise ParamError(f"lock_alt_m: {self.lock_alt_m} m must be below activation_alt_m "
+                             f"{self.activation_alt_m} m")
+        if not self.sfv_full_deg < self.tfv_full_deg:
+            raise ParamError(f"sfv_full_deg: {self.sfv_full_deg} deg must be smaller than "
+                             f"tfv_full_deg {self.tfv_full_deg} deg")
+        if not self.thrust_accel_min_mps2 <= self.thrust_accel_max_mps2:
+            raise ParamError("thrust_accel_min_mps2 must not exceed thrust_accel_max_mps2")
+        if sum(x * x for x in self.mount_q_wxyz) < 1e-6:
+            raise ParamError("mount_q_wxyz: zero quaternion")
+
+
+@dataclass(frozen=True, slots=True)
+class GuidanceInputs:
+    """What one cycle sees: its vehicle time, the latest vehicle state and the latest scan received."""
+
+    now_us: int
+    vehicle: VehicleState | None = None
+    scan: Scan | None = None
+    """The latest scan received (may be one already seen, or answer an older request)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Commands:
+    """What the cycle asks for. None means: send nothing of that kind this cycle."""
+
+    bias_vel_ne_mps: tuple[float, float] | None = None
+    """Horizontal bias velocity to add to the descent contour (north, east)."""
+    scan_request: ScanRequest | None = None
+    landing_target_ne_m: tuple[float, float] | None = None
+    """The chosen site on the ground, for LANDING_TARGET (while steering)."""
+    gimbal_pitch_yaw_deg: tuple[float, float] | None = None
+    """Earth-frame pointing: pitch (negative down, -90 nadir), yaw clockwise from north."""
+    foms: tuple[tuple[float, ...], ...] | None = None
+    """The scores of the scan used this cycle (rows top to bottom); low is smooth."""
+    chosen_index: tuple[int, int] | None = None
+    pip_ne_m: tuple[float, float] | None = None
+    """Nominal predicted impact point (bias taken out)."""
+    predicted_impact_ne_m: tuple[float, float] | None = None
+    """PIP plus what the bias plan in force still adds."""
+    time_to_go_s: float | None = None
+    ground_z_ned_m: float | None = None
+    """Level of the ground the geometry assumed (NED z, down positive)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """Something worth telling a person or a log: a mode change, a decision, a refusal."""
+
+    t_us: int
+    kind: str
+    """One of: state, decision, fallback, scan_rejected, site_refused, request."""
+    text: str
+    data: Mapping[str, object] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class GuidanceState:
+    """Everything the step remembers from one cycle to the next."""
+
+    mode: Mode = Mode.STANDBY
+    t_us: int | None = None
+    """Vehicle time of the last step."""
+    mode_since_us: int | None = None
+    last_state_t_us: int | None = None
+    """Time stamp of the last fresh vehicle state."""
+    last_scan_t_us: int | None = None
+    """Exposure time of the last scan used."""
+    last_scan_key: tuple[int, int] | None = None
+    """(request_id, frame_counter) of the last scan looked at, so it is judged once."""
+    outstanding: ScanRequest | None = None
+    outstanding_t_us: int | None = None
+    outstanding_pose: CameraPose | None = None
+    """The camera pose the outstanding request was placed with."""
+    outstanding_vel_ned_mps: tuple[float, float, float] | None = None
+    outstanding_state_t_us: int | None = None
+    outstanding_site_index: tuple[int, int] | None = None
+    """Where the current site lies in the outstanding scan (for hysteresis), if it does."""
+    next_request_id: int = 1
+    site_index: tuple[int, int] | None = None
+    site_ne_m: tuple[float, float] | None = None
+    plan: BiasPlan | None = None
+    plan_start_us: int | None = None
+    bias_cmd_ne_mps: tuple[float, float] | None = None
+    """The bias last commanded (what the vehicle is taken to be flying)."""
+    gimbal_yaw_deg: float | None = None
+    fallback_reason: str | None = None
+    cycles: int = 0
+    decisions: int = 0
+    scans_requested: int = 0
+    scans_accepted: int = 0
+    scans_rejected: int = 0
+    fallbacks: int = 0
+    sites_refused: int = 0
+
+
+def initial_state() -> GuidanceState:
+    """The state before the first cycle (STANDBY)."""
+    return GuidanceState()
+
+
+def altitude_m(vehicle: VehicleState) -> float:
+    """Height above the ground: the radar's when measured, else above the datum."""
+    return vehicle.alt_agl_m if vehicle.alt_agl_m is not None else -vehicle.pos_ned_m[2]
+
+
+def ground_z_ned_m(vehicle: VehicleState) -> float:
+    """NED z of the (level) ground the geometry assumes: under the vehicle, else the datum."""
+    if vehicle.alt_agl_m is None:
+        return 0.0
+    return vehicle.pos_ned_m[2] + vehicle.alt_agl_m
+
+
+def camera_pose(vehicle: VehicleState, params: GuidanceParams) -> CameraPose:
+    """The camera pose from the vehicle state: the gimbal's attitude if reported, else body o mount."""
+    if vehicle.gimbal_q_wxyz is not None:
+        q = vehicle.gimbal_q_wxyz
+    else:
+        q = quat_multiply(vehicle.att_q_wxyz, params.mount_q_wxyz)
+    return CameraPose(vehicle.pos_ned_m, q)
+
+
+def pitch_yaw_quat(pitch_deg: float, yaw_deg: float) -> Quat:
+    """Camera-to-NED attitude of a camera pointed at earth-frame (pitch, yaw) with no roll.
+
+    Boresight f = (cos p cos y, cos p sin y, -sin p); image right is horizontal,
+    (-sin y, cos y, 0). At pitch -90 and yaw 0 this is the nadir, north-up camera.
+    """
+    p, y = math.radians(pitch_deg), math.radians(yaw_deg)
+    z = np.array([math.cos(p) * math.cos(y), math.cos(p) * math.sin(y), -math.sin(p)])
+    x = np.array([-math.sin(y), math.cos(y), 0.0])
+    m = np.column_stack([x, np.cross(z, x), z])
+    return matrix_to_quat(m)
+
+
+def pointing_deg(from_ned_m: tuple[float, float, float], to_ned_m: tuple[float, float, float],
+                 yaw_hint_deg: float | None = None) -> tuple[float, float]:
+    """Earth-frame (pitch, yaw) in degrees of the line from one point to another.
+
+    Within half a degree of the nadir the yaw is ill-defined: `yaw_hint_deg` (the yaw
+    commanded last) is kept there, so the image does not spin.
+    """
+    dn, de, dd = (to_ned_m[i] - from_ned_m[i] for i in range(3))
+    hor = math.hypot(dn, de)
+    pitch = -math.degrees(math.atan2(dd, hor))
+    if hor <= _NEAR_NADIR_TAN * abs(dd):
+        yaw = yaw_hint_deg if yaw_hint_deg is not None else 0.0
+    else:
+        yaw = math.degrees(math.atan2(de, dn))
+    return pitch, yaw
+
+
+def bias_between_cycles(state: GuidanceState, now_us: int, params: GuidanceParams) -> tuple[float, float] | None:
+    """The bias to send at `now_us` between two steps (for an executive that streams setpoints).
+
+    TRACK: the plan's linear decay; LOCKED or FALLBACK: zero (or nothing); otherwise nothing.
+    """
+    if not params.steer:
+        return None
+    if state.mode is Mode.TRACK and state.plan is not None and state.plan_start_us is not None:
+        return bias_at(state.plan, (now_us - state.plan_start_us) / _US)
+    if state.mode is Mode.LOCKED or (state.mode is Mode.FALLBACK and params.fallback_zero_bias):
+        return (0.0, 0.0)
+    return None
+
+
+# --------------------------------------------------------------------------- internals
+
+
+@dataclass(slots=True)
+class _Cycle:
+    """Scratch of one step: the events so far and the commands being built."""
+
+    now_us: int
+    events: list[Event] = field(default_factory=list)
+    bias: tuple[float, float] | None = None
+    request: ScanRequest | None = None
+    target: tuple[float, float] | None = None
+    gimbal: tuple[float, float] | None = None
+    foms: tuple[tuple[float, ...], ...] | None = None
+    chosen: tuple[int, int] | None = None
+    pip: tuple[float, float] | None = None
+    predicted: tuple[float, float] | None = None
+    t_go: float | None = None
+    ground_z: float | None = None
+
+    def event(self, kind: str, text: str, **data: object) -> None:
+        self.events.append(Event(self.now_us, kind, text, data))
+
+    def commands(self) -> Commands:
+        return Commands(self.bias, self.request, self.target, self.gimbal, self.foms, self.chosen,
+                        self.pip, self.predicted, self.t_go, self.ground_z)
+
+
+def _to_mode(s: GuidanceState, mode: Mode, cyc: _Cycle, why: str) -> GuidanceState:
+    if s.mode is mode:
+        return s
+    cyc.event("state", f"{s.mode.value} -> {mode.value}: {why}", old=s.mode.value, new=mode.value,
+              reason=why)
+    log.info("guidance %s -> %s: %s", s.mode.value, mode.value, why)
+    s = replace(s, mode=mode, mode_since_us=cyc.now_us)
+    if mode is not Mode.FALLBACK:
+        s = replace(s, fallback_reason=None)
+    return s
+
+
+def _fallback(s: GuidanceState, cyc: _Cycle, reason: str, params: GuidanceParams) -> GuidanceState:
+    """Enter (or stay in) FALLBACK: drop the plan, zero bias or nothing, and say why once."""
+    if s.mode is not Mode.FALLBACK:
+        s = replace(s, fallbacks=s.fallbacks + 1)
+    s = _to_mode(s, Mode.FALLBACK, cyc, reason)
+    if reason != s.fallback_reason:
+        cyc.event("fallback", reason, reason=reason)
+    zero = (0.0, 0.0) if params.steer and params.fallback_zero_bias else None
+    cyc.bias = zero
+    cyc.target = None
+    return replace(s, fallback_reason=reason, plan=None, plan_start_us=None, bias_cmd_ne_mps=zero)
+
+
+def _stale_reason(vehicle: VehicleState | None, now_us: int, params: GuidanceParams) -> str | None:
+    if vehicle is None:
+        return "no vehicle state"
+    age_s = (now_us - vehicle.t_us) / _US
+    if age_s > params.state_timeout_s:
+        return f"vehicle state {age_s:.2f} s old (timeout {params.state_timeout_s:g} s)"
+    values = (*vehicle.pos_ned_m, *vehicle.vel_ned_mps, *vehicle.att_q_wxyz)
+    if not all(math.isfinite(v) for v in values):
+        return "vehicle state not finite"
+    if vehicle.alt_agl_m is not None and not math.isfinite(vehicle.alt_agl_m):
+        return "vehicle altitude not finite"
+    return None
+
+
+def _off_axis_ok(tan: tuple[float, float] | None, params: GuidanceParams) -> bool:
+    if tan is None:
+        return False
+    return math.atan(math.hypot(tan[0], tan[1])) <= math.radians(params.tfv_full_deg) / 2.0
+
+
+def _clamp_to_tfv(req: ScanRequest, params: GuidanceParams) -> ScanRequest:
+    u, v = req.center_tan
+    r = math.hypot(u, v)
+    limit = math.tan(math.radians(params.tfv_full_deg) / 2.0)
+    if r <= limit or r == 0.0:
+        return req
+    return replace(req, center_tan=(u * limit / r, v * limit / r))
+
+
+def _place_request(s: GuidanceState, cyc: _Cycle, vehicle: VehicleState, pose: CameraPose,
+                   ground_z: float, target: tuple[float, float], anchor_index: tuple[int, int] | None,
+                   site_known: bool, params: GuidanceParams) -> GuidanceState:
+    """Place the next scan and record it as outstanding.
+
+    Tries, in order: the anchoring rule (subframe `anchor_index` on `target`), then a
+    scan centred on `target`. A placement whose centre lies outside the total field
+    of view is refused; if none fits, the last is pulled in to the edge of the TFV.
+    With `point_gimbal`, the camera is first pointed at the scan's ground centre.
+    """
+    half = half_width_tan_for(params.sfv_full_deg)
+    rid = s.next_request_id
+    lead_s = params.placement_lead_s
+    if lead_s > 0.0:
+        # The scan is exposed `lead_s` later (at the next cycle): place it for the pose then.
+        v = vehicle.vel_ned_mps
+        pos = pose.pos_ned_m
+        pose = CameraPose((pos[0] + v[0] * lead_s, pos[1] + v[1] * lead_s, pos[2] + v[2] * lead_s),
+                          pose.q_wxyz)
+    centre_index = (params.grid[0] // 2, params.grid[1] // 2)
+
+    def make(p: CameraPose, idx: tuple[int, int] | None) -> ScanRequest:
+        if idx is None:
+            return centered_request(p, target, ground_z, half, rid, params.grid, params.samples, cyc.now_us)
+        return anchored_request(p, idx, target, ground_z, half, rid, params.grid, params.samples, cyc.now_us)
+
+    options: list[tuple[tuple[int, int] | None, tuple[int, int] | None]] = []
+    if anchor_index is not None:
+        options.append((anchor_index, anchor_index))
+    options.append((None, centre_index if site_known else None))
+
+    use_pose = pose
+    chosen: tuple[ScanRequest, tuple[int, int] | None] | None = None
+    last: tuple[ScanRequest, tuple[int, int] | None] | None = None
+    for idx, site_idx in options:
+        try:
+            req = make(pose, idx)
+            if params.point_gimbal:
+                centre = ray_to_ground(pose, req.center_tan[0], req.center_tan[1], ground_z)
+                aim = centre if centre is not None else target
+                pitch, yaw = pointing_deg(pose.pos_ned_m, (aim[0], aim[1], ground_z), s.gimbal_yaw_deg)
+                use_pose = CameraPose(pose.pos_ned_m, pitch_yaw_quat(pitch, yaw))
+                cyc.gimbal = (pitch, yaw)
+                req = make(use_pose, idx)
+        except InputError as exc:
+            cyc.event("request", f"scan placement refused: {exc}", reason=str(exc))
+            continue
+        last = (req, site_idx)
+        if params.point_gimbal or _off_axis_ok(req.center_tan, params):
+            chosen = last
+            break
+    if chosen is None:
+        if last is None:
+            cyc.event("request", "no scan could be placed", target_n_m=target[0], target_e_m=target[1])
+            return replace(s, outstanding=None, outstanding_t_us=None)
+        req = _clamp_to_tfv(last[0], params)
+        cyc.event("request", "scan centre outside the total field of view: pulled in to its edge",
+                  request_id=rid)
+        chosen = (req, last[1])
+    req, site_idx = chosen
+    cyc.request = req
+    gimbal_yaw = cyc.gimbal[1] if cyc.gimbal is not None else s.gimbal_yaw_deg
+    return replace(
+        s, outstanding=req, outstanding_t_us=cyc.now_us, outstanding_pose=use_pose,
+        outstanding_vel_ned_mps=vehicle.vel_ned_mps,
+        outstanding_state_t_us=vehicle.t_us + int(round(lead_s * _US)),
+        outstanding_site_index=site_idx, next_request_id=rid + 1,
+        scans_requested=s.scans_requested + 1, gimbal_yaw_deg=gimbal_yaw,
+    )
+
+
+def _request_default(s: GuidanceState, cyc: _Cycle, vehicle: VehicleState, pose: CameraPose,
+                     ground_z: float, pred: ImpactPrediction, params: GuidanceParams) -> GuidanceState:
+    """A scan centred on the current site if there is one, else on the PIP."""
+    if s.site_ne_m is not None:
+        return _place_request(s, cyc, vehicle, pose, ground_z, s.site_ne_m, None, True, params)
+    return _place_request(s, cyc, vehicle, pose, ground_z, pred.impact_ne_m, None, False, params)
+
+
+def _scan_problem(scan: Scan, s: GuidanceState, now_us: int, params: GuidanceParams) -> str | None:
+    """Why a new scan cannot be used, or None if it passes the checks."""
+    if scan.format_version != SCAN_FORMAT_VERSION:
+        return f"format version {scan.format_version}, expected {SCAN_FORMAT_VERSION}"
+    out = s.outstanding
+    rid = scan.request.request_id
+    if out is None:
+        return f"answers request {rid}, none outstanding"
+    if rid != out.request_id:
+        return f"answers request {rid}, waiting for {out.request_id}"
+    if tuple(scan.request.grid) != tuple(out.grid) or tuple(scan.request.samples) != tuple(out.samples):
+        return f"grid {scan.request.grid} x {scan.request.samples}, asked {out.grid} x {out.samples}"
+    arr = scan.subframes
+    want = (*out.grid, *out.samples)
+    if not isinstance(arr, np.ndarray) or tuple(arr.shape) != want:
+        shape = getattr(arr, "shape", None)
+        return f"subframes of shape {shape}, expected {want}"
+    if arr.dtype.kind not in "uif":
+        return f"samples of type {arr.dtype}, expected integers or floats"
+    age_s = (now_us - scan.t_exposure_us) / _US
+    if age_s > params.scan_max_age_s:
+        return f"late: exposed {age_s:.2f} s ago (limit {params.scan_max_age_s:g} s)"
+    if arr.dtype.kind == "f" and not bool(np.isfinite(arr).all()):
+        return "samples hold NaN or infinite values"
+    return None
+
+
+def _score(scan: Scan, params: GuidanceParams) -> npt.NDArray[np.float64]:
+    values = np.asarray(scan.subframes, dtype=np.float64)
+    if params.fom == "lab":
+        fom = lab_ratings(values, params.lab)
+    else:
+        fom = digital_foms(values, normalized=params.normalized_fom)
+    if np.any(np.isnan(fom)) or not np.any(np.isfinite(fom)):
+        raise InputError("no subframe could be scored")
+    return np.asarray(fom, dtype=np.float64)
+
+
+def _exposure_pose(scan: Scan, s: GuidanceState) -> CameraPose:
+    """The camera pose at exposure: the scan's own, else the request's pose moved on to the exposure."""
+    if scan.camera_pos_ned_m is not None and scan.camera_q_wxyz is not None:
+        return CameraPose(scan.camera_pos_ned_m, scan.camera_q_wxyz)
+    pose = s.outstanding_pose
+    if pose is None:
+        raise InputError("no camera pose for the scan")
+    vel = s.outstanding_vel_ned_mps
+    t0 = s.outstanding_state_t_us
+    if vel is None or t0 is None:
+        return pose
+    dt = (scan.t_exposure_us - t0) / _US
+    pos = (pose.pos_ned_m[0] + vel[0] * dt, pose.pos_ned_m[1] + vel[1] * dt, pose.pos_ned_m[2] + vel[2] * dt)
+    return CameraPose(pos, pose.q_wxyz)
+
+
+def _steer(s: GuidanceState, cyc: _Cycle, pred: ImpactPrediction, params: GuidanceParams) -> GuidanceState:
+    """Plan the bias from now toward the current site and command its first value."""
+    if s.site_ne_m is None:
+        return s
+    disp = (s.site_ne_m[0] - pred.impact_ne_m[0], s.site_ne_m[1] - pred.impact_ne_m[1])
+    plan = plan_bias(disp, pred.time_to_cv_s, params.steering)
+    rem = remaining_displacement(plan, 0.0)
+    cyc.predicted = (pred.impact_ne_m[0] + rem[0], pred.impact_ne_m[1] + rem[1])
+    if not params.steer:
+        return replace(s, plan=plan, plan_start_us=cyc.now_us)
+    cyc.bias = plan.v0_ne_mps
+    cyc.target = s.site_ne_m
+    return replace(s, plan=plan, plan_start_us=cyc.now_us, bias_cmd_ne_mps=plan.v0_ne_mps)
+
+
+def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, pose_now: CameraPose,
+            ground_z: float, pred: ImpactPrediction, params: GuidanceParams) -> GuidanceState:
+    """Use a scan that passed its checks: score, choose, map, plan, and place the next scan."""
+    fom = _score(scan, params)
+    pose_exp = _exposure_pose(scan, s)
+    centres = footprint_centers(pose_exp, scan.request, ground_z)
+    current = s.outstanding_site_index if s.site_ne_m is not None else None
+    idx = choose(fom, params.rule, current, params.hysteresis_margin)
+    cyc.foms = tuple(tuple(float(x) for x in row) for row in fom)
+    s = replace(s, scans_accepted=s.scans_accepted + 1, last_scan_t_us=scan.t_exposure_us,
+                decisions=s.decisions + 1)
+    cand = (float(centres[idx][0]), float(centres[idx][1]))
+    alt = altitude_m(vehicle)
+    refused: str | None = None
+    if not (math.isfinite(cand[0]) and math.isfinite(cand[1])):
+        refused = "its centre ray misses the ground"
+    elif not params.point_gimbal and not _off_axis_ok(ground_to_tan(pose_now, cand[0], cand[1], ground_z), params):
+        refused = "outside the total field of view"
+    flat = [float(x) for x in fom.ravel()]
+    if refused is None:
+        s = replace(s, site_index=idx, site_ne_m=cand)
+        cyc.chosen = idx
+        anchor: tuple[int, int] | None = idx
+    else:
+        cyc.event("site_refused", f"subframe {idx} refused: {refused}", index=idx, reason=refused,
+                  site_n_m=cand[0], site_e_m=cand[1])
+        s = replace(s, sites_refused=s.sites_refused + 1)
+        anchor = None
+    s = _steer(s, cyc, pred, params)
+    if refused is None:
+        plan = s.plan
+        v0 = plan.v0_ne_mps if plan is not None else (0.0, 0.0)
+        cyc.event(
+            "decision",
+            f"alt {alt:.0f} m: site {idx[0]},{idx[1]} at N {cand[0]:.1f} E {cand[1]:.1f}, "
+            f"bias {math.hypot(*v0):.1f} m/s",
+            alt_m=alt, index=idx, site_n_m=cand[0], site_e_m=cand[1], foms=tuple(flat),
+            fom_kind=params.fom, rule=params.rule, pip_n_m=pred.impact_ne_m[0], pip_e_m=pred.impact_ne_m[1],
+            time_to_go_s=pred.time_to_go_s, bias_n_mps=v0[0], bias_e_mps=v0[1],
+            limited_by=plan.limited_by if plan is not None else None, request_id=scan.request.request_id,
+        )
+    if s.site_ne_m is not None:
+        s = _place_request(s, cyc, vehicle, pose_now, ground_z, s.site_ne_m, anchor, True, params)
+        return _to_mode(s, Mode.TRACK, cyc, "site chosen")
+    s = _place_request(s, cyc, vehicle, pose_now, ground_z, pred.impact_ne_m, None, False, params)
+    return _to_mode(s, Mode.ACQUIRE, cyc, "no site yet")
+
+
+def _active(s: GuidanceState, cyc: _Cycle, inputs: GuidanceInputs, vehicle: VehicleState,
+            params: GuidanceParams) -> GuidanceState:
+    """ACQUIRE, TRACK or FALLBACK with a fresh vehicle state above the lock altitude."""
+    ground_z = ground_z_ned_m(vehicle)
+    cyc.ground_z = ground_z
+    alt = altitude_m(vehicle)
+    try:
+        pose_now = camera_pose(vehicle, params)
+        vel = bias_free_velocity(vehicle.vel_ned_mps, s.bias_cmd_ne_mps)
+        pred = predict_impact(vehicle.pos_ned_m, vel, alt, params.contour, step_s=params.predict_step_s,
+                              accel_limits_mps2=(params.thrust_accel_min_mps2, params.thrust_accel_max_mps2))
+    except InputError as exc:
+        return _fallback(s, cyc, f"no impact prediction: {exc}", params)
+    cyc.pip = pred.impact_ne_m
+    cyc.t_go = pred.time_to_go_s
+
+    scan = inputs.scan
+    if scan is not None:
+        key = (int(scan.request.request_id), int(scan.frame_counter))
+        if key != s.last_scan_key:
+            s = replace(s, last_scan_key=key)
+            problem = _scan_problem(scan, s, cyc.now_us, params)
+            if problem is None:
+                try:
+                    return _decide(s, cyc, scan, vehicle, pose_now, ground_z, pred, params)
+                except InputError as exc:
+                    problem = str(exc)
+            cyc.event("scan_rejected", f"scan {key[1]} refused: {problem}", request_id=key[0],
+                      frame_counter=key[1], reason=problem)
+            s = replace(s, scans_rejected=s.scans_rejected + 1)
+            answered = s.outstanding is not None and key[0] == s.outstanding.request_id
+            s = _fallback(s, cyc, f"bad scan: {problem}", params)
+            if answered or s.outstanding is None:
+                s = _request_default(s, cyc, vehicle, pose_now, ground_z, pred, params)
+            return s
+
+    # No new scan this cycle.
+    if s.outstanding is None or s.outstanding_t_us is None:
+        s = _request_default(s, cyc, vehicle, pose_now, ground_z, pred, params)
+    else:
+        waited_s = (cyc.now_us - s.outstanding_t_us) / _US
+        if waited_s > params.scan_timeout_s:
+            rid = s.outstanding.request_id
+            s = _fallback(s, cyc, f"scan late: request {rid} unanswered for {waited_s:.1f} s", params)
+            return _request_default(s, cyc, vehicle, pose_now, ground_z, pred, params)
+    if s.mode is Mode.FALLBACK:
+        zero = (0.0, 0.0) if params.steer and params.fallback_zero_bias else None
+        cyc.bias = zero
+        return replace(s, bias_cmd_ne_mps=zero)
+    if s.mode is Mode.TRACK and s.plan is not None and s.plan_start_us is not None:
+        # Waiting for the answer: hold the plan made on the last good scan.
+        t = (cyc.now_us - s.plan_start_us) / _US
+        rem = remaining_displacement(s.plan, t)
+        cyc.predicted = (pred.impact_ne_m[0] + rem[0], pred.impact_ne_m[1] + rem[1])
+        if params.steer:
+            cyc.bias = bias_at(s.plan, t)
+            cyc.target = s.site_ne_m
+            return replace(s, bias_cmd_ne_mps=cyc.bias)
+    return s
+
+
+def step(state: GuidanceState, inputs: GuidanceInputs,
+         params: GuidanceParams) -> tuple[GuidanceState, Commands, tuple[Event, ...]]:
+    """One guidance cycle at vehicle time `inputs.now_us`: the new state, the commands, the events."""
+    cyc = _Cycle(inputs.now_us)
+    s = replace(state, t_us=inputs.now_us, cycles=state.cycles + 1)
+    if s.mode is Mode.LANDED:
+        return s, cyc.commands(), ()
+    vehicle = inputs.vehicle
+    stale = _stale_reason(vehicle, inputs.now_us, params)
+    if stale is None and vehicle is not None:
+        s = replace(s, last_state_t_us=vehicle.t_us)
+        alt = altitude_m(vehicle)
+        if vehicle.landed or (params.landed_alt_m is not None and alt <= params.landed_alt_m):
+            s = _to_mode(s, Mode.LANDED, cyc, "touchdown")
+            s = replace(s, outstanding=None, outstanding_t_us=None, plan=None, plan_start_us=None,
+                        bias_cmd_ne_mps=None)
+            return s, cyc.commands(), tuple(cyc.events)
+        if s.mode is not Mode.LOCKED and alt <= params.lock_alt_m:
+            s = _to_mode(s, Mode.LOCKED, cyc, f"below the lock altitude ({alt:.1f} m)")
+            s = replace(s, outstanding=None, outstanding_t_us=None, plan=None, plan_start_us=None)
+        elif s.mode is Mode.STANDBY and alt <= params.activation_alt_m:
+            s = _to_mode(s, Mode.ACQUIRE, cyc, f"activation altitude reached ({alt:.0f} m)")
+    if s.mode is Mode.STANDBY:
+        return s, cyc.commands(), tuple(cyc.events)
+    if s.mode is Mode.LOCKED:
+        zero = (0.0, 0.0) if params.steer else None
+        cyc.bias = zero
+        s = replace(s, bias_cmd_ne_mps=zero)
+        return s, cyc.commands(), tuple(cyc.events)
+    if stale is not None or vehicle is None:
+        s = _fallback(s, cyc, stale or "no vehicle state", params)
+        return s, cyc.commands(), tuple(cyc.events)
+    s = _active(s, cyc, inputs, vehicle, params)
+    return s, cyc.commands(), tuple(cyc.events)
