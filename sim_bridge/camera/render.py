@@ -1,0 +1,360 @@
+"""Rendering a dissector scan from a surface: perspective rays onto the heights, prefiltered.
+
+For each sample centre (u, v) of the scan the ray d = R_cam->ned (u, v, 1)
+leaves the camera; it is intersected with the horizontal plane at the local
+mean ground height, then refined by fixed-point iterations on the height field
+(z_ground = -h(north, east) at the current point), so relief shows parallax.
+The sample's ground footprint (distance between neighbouring samples' ground
+points) picks the level of the radiance pyramid whose texels are that size;
+the two nearest levels are sampled bilinearly (cv2.remap) and blended. The
+mosaic is then blurred by the optics, and the detector adds gain, photon and
+electronic noise. One pose is used for the whole scan (the pose at exposure).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from avgs_fsw.core.rotation import Quat, quat_to_matrix
+from avgs_fsw.core.scan import Scan, ScanRequest
+from sim_bridge.camera.fov import ScanPlacement, place_scan, sample_tan_axes
+from sim_bridge.camera.params import CameraParams
+from sim_bridge.camera.radiance_map import RadianceMap
+from sim_bridge.camera.sensor import apply_psf, apply_sensor, psf_margin
+from sim_bridge.camera.workspace import Workspace, workspace
+from sim_bridge.errors import SimError
+
+log = logging.getLogger(__name__)
+
+F32 = npt.NDArray[np.float32]
+_OFF = np.float32(-1.0e5)  # a map coordinate far off the grid: the border value is sampled
+_MIN_DD = 1e-6  # rays this close to horizontal (or pointing up) never meet the ground
+_COARSE = 12  # footprints are computed on a coarse grid of this many points per axis and resized
+
+
+@dataclass(frozen=True, slots=True)
+class RenderInfo:
+    """How a scan was rendered: placement, ground plane, pyramid levels and coverage."""
+
+    placement: ScanPlacement
+    ground_height_m: float
+    footprint_m: float
+    lod_min: float
+    lod_max: float
+    outside_fraction: float
+    render_s: float
+
+
+def _pose(camera_pos_ned_m: Sequence[float], camera_q_wxyz: Quat) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    p = np.asarray(camera_pos_ned_m, dtype=np.float64)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise SimError(f"camera position must be 3 finite numbers (NED, m), got {camera_pos_ned_m}")
+    q = tuple(float(c) for c in camera_q_wxyz)
+    if len(q) != 4 or not all(math.isfinite(c) for c in q):
+        raise SimError(f"camera quaternion must be 4 finite numbers (w, x, y, z), got {camera_q_wxyz}")
+    return p, quat_to_matrix((q[0], q[1], q[2], q[3]))
+
+
+def _sample_level(level: F32, i0: F32, j0: F32, lev: int, border: str, value: float = 0.0, *,
+                  ws: Workspace | None = None, out: F32 | None = None) -> F32:
+    """Bilinear samples of pyramid `level` (number `lev`) at level-0 fractional indices (i0, j0)."""
+    if lev == 0:
+        mi, mj = i0, j0
+    else:
+        k = np.float32(1.0 / (1 << lev))
+        off = np.float32(0.5 / (1 << lev) - 0.5)  # texel m of level L is centred on 2^L m + (2^L - 1)/2
+        if ws is not None:
+            mi, mj = ws.array("map_i", i0.shape), ws.array("map_j", i0.shape)
+        else:
+            mi, mj = np.empty_like(i0), np.empty_like(j0)
+        np.multiply(i0, k, out=mi)
+        mi += off
+        np.multiply(j0, k, out=mj)
+        mj += off
+    mode = cv2.BORDER_REPLICATE if border == "replicate" else cv2.BORDER_CONSTANT
+    res = cv2.remap(level, mj, mi, interpolation=cv2.INTER_LINEAR, dst=out, borderMode=mode,
+                    borderValue=value)
+    return np.asarray(res, dtype=np.float32)
+
+
+class _Rays:
+    """Sample rays of a scan mosaic, as grid-index offsets per metre of depth below the camera."""
+
+    def __init__(self, u: npt.NDArray[np.float64], v: npt.NDArray[np.float64], p: npt.NDArray[np.float64],
+                 r: npt.NDArray[np.float64], scene: RadianceMap, ws: Workspace | None = None) -> None:
+        s = scene.surface
+        f = np.float32
+        u32, v32 = u.astype(np.float32), v.astype(np.float32)
+        shape = (v.size, u.size)
+
+        def buf(name: str) -> F32 | None:
+            return ws.array(name, shape) if ws is not None else None
+
+        # Ray direction (unnormalised) d = R (u, v, 1), per component, as outer sums over rows and columns.
+        d_n = np.add.outer(f(r[0, 1]) * v32 + f(r[0, 2]), f(r[0, 0]) * u32, out=buf("ray_n"))
+        d_e = np.add.outer(f(r[1, 1]) * v32 + f(r[1, 2]), f(r[1, 0]) * u32, out=buf("ray_e"))
+        d_d = np.add.outer(f(r[2, 1]) * v32 + f(r[2, 2]), f(r[2, 0]) * u32, out=buf("ray_d"))
+        self.valid: npt.NDArray[np.bool_] | None = None
+        if not float(d_d.min()) > _MIN_DD:
+            self.valid = d_d > _MIN_DD
+            d_d[~self.valid] = 1.0
+        np.divide(f(1.0 / s.spacing_m), d_d, out=d_d)
+        d_n *= d_d
+        d_e *= d_d
+        self.a_n, self.a_e = d_n, d_e
+        self.p_i = f((p[0] - s.origin_ne_m[0]) / s.spacing_m)
+        self.p_j = f((p[1] - s.origin_ne_m[1]) / s.spacing_m)
+        self.p_d = float(p[2])
+
+    def at_heights(self, h: F32 | float, out: tuple[F32, F32] | None = None,
+                   consume: bool = False) -> tuple[F32, F32]:
+        """Grid indices (i, j) where each ray meets the level z_ned = -h (h per ray or one value).
+
+        Rays that do not reach that level in front of the camera get a far-off index.
+        `out` receives the result; `consume=True` lets an array `h` be overwritten.
+        """
+        i, j = out if out is not None else (np.empty_like(self.a_n), np.empty_like(self.a_e))
+        bad: npt.NDArray[np.bool_] | None = None
+        if isinstance(h, np.ndarray):
+            depth = h if consume else h.copy()
+            np.subtract(np.float32(-self.p_d), depth, out=depth)  # depth below the camera, m
+            np.multiply(depth, self.a_n, out=i)
+            np.multiply(depth, self.a_e, out=j)
+            if not float(depth.min()) > 0.0:
+                bad = depth <= 0.0
+        else:
+            d = np.float32(-self.p_d - h)
+            np.multiply(self.a_n, d, out=i)
+            np.multiply(self.a_e, d, out=j)
+            if not d > 0.0:
+                bad = np.full(i.shape, True)
+        i += self.p_i
+        j += self.p_j
+        if self.valid is not None:
+            bad = ~self.valid if bad is None else (bad | ~self.valid)
+        if bad is not None:
+            i[bad] = _OFF
+            j[bad] = _OFF
+        return i, j
+
+
+def _ground_plane_height(u: npt.NDArray[np.float64], v: npt.NDArray[np.float64], p: npt.NDArray[np.float64],
+                         r: npt.NDArray[np.float64], scene: RadianceMap) -> float:
+    """Mean ground height under a 5 x 5 set of rays across the scan, from a coarse pyramid level."""
+    rays = _Rays(np.linspace(u[0], u[-1], 5), np.linspace(v[0], v[-1], 5), p, r, scene)
+    h0 = scene.mean_height_m
+    n = scene.surface.shape
+    for _ in range(2):
+        i, j = rays.at_heights(h0)
+        ok = (i > -1.0) & (j > -1.0) & (i < n[0]) & (j < n[1])
+        if not ok.any():
+            break
+        extent = max(float(np.ptp(i[ok])), float(np.ptp(j[ok])), 1.0)
+        lev = int(min(max(math.floor(math.log2(extent / 5.0)), 0), len(scene.height_levels) - 1))
+        h = _sample_level(scene.height_levels[lev], i, j, lev, "replicate")
+        h0 = float(h[ok].mean())
+    return h0
+
+
+def _footprint_lod(u: npt.NDArray[np.float64], v: npt.NDArray[np.float64], p: npt.NDArray[np.float64],
+                   r: npt.NDArray[np.float64], scene: RadianceMap, h0: float, params: CameraParams,
+                   ws: Workspace | None = None) -> tuple[F32, float]:
+    """Pyramid level (fractional) per mosaic sample from its footprint on the plane at h0.
+
+    Footprint = the larger of the ground distances to the next sample along u
+    and along v (so that no direction aliases); evaluated on a coarse grid and
+    resized to the mosaic. Also returns the median footprint in metres.
+    """
+    nu, nv = u.size, v.size
+    du = u[1] - u[0] if nu > 1 else 1e-3
+    dv = v[1] - v[0] if nv > 1 else 1e-3
+    cu, cv = min(_COARSE, nu), min(_COARSE, nv)
+    # The mosaic positions that cv2.resize (INTER_LINEAR) maps the coarse texel centres to.
+    uc = u[0] + ((np.arange(cu) + 0.5) * nu / cu - 0.5) * du
+    vc = v[0] + ((np.arange(cv) + 0.5) * nv / cv - 0.5) * dv
+    base = _Rays(uc, vc, p, r, scene).at_heights(h0)
+    step_u = _Rays(uc + du, vc, p, r, scene).at_heights(h0)
+    step_v = _Rays(uc, vc + dv, p, r, scene).at_heights(h0)
+    foot = np.maximum(np.hypot(step_u[0] - base[0], step_u[1] - base[1]),
+                      np.hypot(step_v[0] - base[0], step_v[1] - base[1]))  # in grid spacings
+    off = (base[0] == _OFF) | (step_u[0] == _OFF) | (step_v[0] == _OFF) | ~np.isfinite(foot)
+    top = float(len(scene.radiance_levels) - 1)
+    lod = np.where(off, top, np.log2(np.maximum(foot, 1e-6)) + params.lod_bias).astype(np.float32)
+    np.clip(lod, 0.0, top, out=lod)
+    foot_m = float(np.median(foot[~off])) * scene.surface.spacing_m if (~off).any() else float("inf")
+    if (cu, cv) != (nu, nv):
+        dst = ws.array("lod", (nv, nu)) if ws is not None else None
+        lod = np.asarray(cv2.resize(lod, (nu, nv), dst=dst, interpolation=cv2.INTER_LINEAR), dtype=np.float32)
+    return lod, foot_m
+
+
+def _render(request: ScanRequest, camera_pos_ned_m: Sequence[float], camera_q_wxyz: Quat,
+            scene: RadianceMap, params: CameraParams, rng: np.random.Generator, ws: Workspace
+            ) -> tuple[F32, RenderInfo]:
+    """The scan mosaic in workspace memory (valid until the next render on this thread)."""
+    t0 = time.perf_counter()
+    placement = place_scan(request, params)
+    req = placement.request
+    p, r = _pose(camera_pos_ned_m, camera_q_wxyz)
+    margin = psf_margin(params)
+    u, v = sample_tan_axes(req, margin)
+    shape = (v.size, u.size)
+    h0 = _ground_plane_height(u, v, p, r, scene)
+    rays = _Rays(u, v, p, r, scene, ws)
+    n_top = len(scene.radiance_levels) - 1
+    if params.prefilter:
+        lod, foot_m = _footprint_lod(u, v, p, r, scene, h0, params, ws)
+        lod_min, lod_max = float(lod.min()), float(lod.max())
+    else:
+        lod, foot_m = None, float("nan")
+        lod_min = lod_max = 0.0
+    # Ray-height intersection: the plane at h0, then fixed-point steps on the height field
+    # (heights averaged to the finest footprint in the scan).
+    i, j = rays.at_heights(h0, out=(ws.array("i", shape), ws.array("j", shape)))
+    lev_h = min(max(int(math.floor(lod_min)), 0), n_top)
+    h = ws.array("h", shape)
+    for _ in range(params.refine_iterations):
+        _sample_level(scene.height_levels[lev_h], i, j, lev_h, "replicate", ws=ws, out=h)
+        rays.at_heights(h, out=(i, j), consume=True)
+    # Prefiltered radiance from two neighbouring pyramid levels, the upper one at or above every
+    # sample's level: exact trilinear where the scan spans at most one level, otherwise the
+    # finer-footprint samples are blurred a little more than they need (never aliased).
+    bg = params.outside_radiance
+    image = ws.array("image", shape)
+    if lod is None:
+        _sample_level(scene.radiance_levels[0], i, j, 0, "constant", bg, out=image)
+    elif not params.trilinear:
+        lev = min(int(math.ceil(lod_max - 0.5)), n_top)
+        _sample_level(scene.radiance_levels[lev], i, j, lev, "constant", bg, ws=ws, out=image)
+    else:
+        hi = min(int(math.ceil(lod_max)), n_top)
+        lo = max(hi - 1, 0)
+        _sample_level(scene.radiance_levels[lo], i, j, lo, "constant", bg, ws=ws, out=image)
+        if hi > lo:
+            upper = _sample_level(scene.radiance_levels[hi], i, j, hi, "constant", bg, ws=ws, out=h)
+            upper -= image
+            w = ws.array("weight", shape)
+            np.subtract(lod, np.float32(lo), out=w)
+            np.clip(w, 0.0, 1.0, out=w)
+            upper *= w
+            image += upper
+    n = scene.surface.shape
+    if margin:
+        i, j = i[margin:-margin, margin:-margin], j[margin:-margin, margin:-margin]
+    if float(i.min()) >= 0.0 and float(j.min()) >= 0.0 and float(i.max()) <= n[0] - 1 and float(j.max()) <= n[1] - 1:
+        outside_fraction = 0.0
+    else:
+        outside = (i < 0.0) | (j < 0.0) | (i > n[0] - 1) | (j > n[1] - 1)
+        outside_fraction = float(np.count_nonzero(outside)) / outside.size
+    if margin:
+        image = apply_psf(image, params.psf_sigma_samples, out=ws.array("blurred", shape))
+        image = image[margin:-margin, margin:-margin]
+    out_shape = (shape[0] - 2 * margin, shape[1] - 2 * margin)
+    signal = apply_sensor(image, params, rng, out=ws.array("signal", out_shape), ws=ws)
+    info = RenderInfo(placement, h0, foot_m, lod_min, lod_max, outside_fraction, time.perf_counter() - t0)
+    return signal, info
+
+
+def render_mosaic(request: ScanRequest, camera_pos_ned_m: Sequence[float], camera_q_wxyz: Quat,
+                  scene: RadianceMap, params: CameraParams, rng: np.random.Generator
+                  ) -> tuple[F32, RenderInfo]:
+    """The scan as one image (grid[0]*lines rows, grid[1]*elements columns) and how it was made."""
+    mosaic, info = _render(request, camera_pos_ned_m, camera_q_wxyz, scene, params, rng, workspace())
+    return mosaic.copy(), info
+
+
+def mosaic_to_subframes(mosaic: npt.NDArray[np.generic], grid: tuple[int, int],
+                        samples: tuple[int, int]) -> npt.NDArray[np.generic]:
+    """(rows*lines, cols*elements) image -> a new (rows, cols, lines, elements) array of subframes."""
+    rows, cols = grid
+    lines, elements = samples
+    out = np.empty((rows, cols, lines, elements), dtype=mosaic.dtype)
+    out[...] = mosaic.reshape(rows, lines, cols, elements).transpose(0, 2, 1, 3)
+    return out
+
+
+def subframes_to_mosaic(subframes: npt.NDArray[np.generic]) -> npt.NDArray[np.generic]:
+    """(rows, cols, lines, elements) subframes -> the scan as one image."""
+    rows, cols, lines, elements = subframes.shape
+    return np.ascontiguousarray(subframes.transpose(0, 2, 1, 3).reshape(rows * lines, cols * elements))
+
+
+def render_scan(request: ScanRequest, camera_pos_ned_m: Sequence[float], camera_q_wxyz: Quat,
+                scene: RadianceMap, params: CameraParams, rng: np.random.Generator) -> F32:
+    """Subframes (rows, cols, lines, elements) float32, 0..1 of full scale, for a camera pose.
+
+    `camera_q_wxyz` rotates camera-frame vectors into NED. A request outside
+    the TFV is clipped or refused (ScanRefused) per `params.tfv_policy`.
+    """
+    mosaic, info = _render(request, camera_pos_ned_m, camera_q_wxyz, scene, params, rng, workspace())
+    req = info.placement.request
+    return np.asarray(mosaic_to_subframes(mosaic, req.grid, req.samples), dtype=np.float32)
+
+
+def take_scan(request: ScanRequest, camera_pos_ned_m: Sequence[float], camera_q_wxyz: Quat,
+              scene: RadianceMap, params: CameraParams, rng: np.random.Generator, *,
+              frame_counter: int, t_exposure_us: int) -> Scan:
+    """A complete scan frame: samples, the request as taken (clipped if it had to be) and the pose.
+
+    `extra` carries: clipped (0/1), requested_center_u/v and requested_half_width
+    (when clipped), ground_height_m, footprint_m (median sample footprint),
+    lod_min/lod_max (pyramid levels), outside_fraction, render_ms.
+    """
+    mosaic, info = _render(request, camera_pos_ned_m, camera_q_wxyz, scene, params, rng, workspace())
+    req = info.placement.request
+    extra = {
+        "clipped": 1.0 if info.placement.clipped else 0.0,
+        "ground_height_m": info.ground_height_m,
+        "footprint_m": info.footprint_m,
+        "lod_min": info.lod_min,
+        "lod_max": info.lod_max,
+        "outside_fraction": info.outside_fraction,
+        "render_ms": info.render_s * 1e3,
+    }
+    if info.placement.clipped:
+        extra.update(requested_center_u=request.center_tan[0], requested_center_v=request.center_tan[1],
+                     requested_half_width=request.half_width_tan)
+        log.debug("%s", info.placement.reason)
+    pos = tuple(float(c) for c in camera_pos_ned_m)
+    q = tuple(float(c) for c in camera_q_wxyz)
+    return Scan(
+        request=req,
+        frame_counter=frame_counter,
+        t_exposure_us=t_exposure_us,
+        subframes=mosaic_to_subframes(mosaic, req.grid, req.samples),
+        camera_pos_ned_m=(pos[0], pos[1], pos[2]),
+        camera_q_wxyz=(q[0], q[1], q[2], q[3]),
+        pixel_clock_hz=params.pixel_clock_hz,
+        extra=extra,
+    )
+
+
+def ground_points(request: ScanRequest, camera_pos_ned_m: Sequence[float], camera_q_wxyz: Quat,
+                  scene: RadianceMap, params: CameraParams
+                  ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """North and east (m) where each mosaic sample's ray meets the ground (NaN where it does not).
+
+    Uses the full-resolution heights for the fixed-point refinement.
+    """
+    placement = place_scan(request, params)
+    p, r = _pose(camera_pos_ned_m, camera_q_wxyz)
+    u, v = sample_tan_axes(placement.request)
+    h0 = _ground_plane_height(u, v, p, r, scene)
+    rays = _Rays(u, v, p, r, scene)
+    i, j = rays.at_heights(h0)
+    for _ in range(params.refine_iterations):
+        h = _sample_level(scene.height_levels[0], i, j, 0, "replicate")
+        i, j = rays.at_heights(h, consume=True)
+    s = scene.surface
+    off = i == _OFF
+    north = np.where(off, np.nan, s.origin_ne_m[0] + i.astype(np.float64) * s.spacing_m)
+    east = np.where(off, np.nan, s.origin_ne_m[1] + j.astype(np.float64) * s.spacing_m)
+    return north, east

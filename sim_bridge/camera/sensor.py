@@ -1,0 +1,88 @@
+"""What the optics and the photodetector do to the image: Gaussian blur, gain, photon and electronic noise.
+
+The signal is in units of full scale (FS). A sample at signal s carries
+s * full_scale_photoelectrons photoelectrons, so its photon (shot) noise has
+standard deviation sqrt(s / full_scale_photoelectrons) FS; the electronic noise
+adds an independent `electronic_noise_fs`. In the Gaussian model both are
+drawn as one normal deviate of the combined variance.
+
+Normal deviates come from the seeded Generator as 16-bit uniform integers
+mapped through a table of the normal quantiles at (k + 0.5) / 65536: bit-for-bit
+the same on every platform, about five times faster than `standard_normal`,
+with tails cut at 4.3 standard deviations (probability 1.5e-5), which a
+sensor-noise model can afford.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+from scipy.special import ndtri
+
+from sim_bridge.camera.params import CameraParams
+from sim_bridge.camera.workspace import Workspace
+
+F32 = npt.NDArray[np.float32]
+
+_NORMAL_TABLE: F32 = ndtri((np.arange(65536, dtype=np.float64) + 0.5) / 65536.0).astype(np.float32)
+
+
+def normal_deviates(rng: np.random.Generator, shape: tuple[int, ...], out: F32 | None = None) -> F32:
+    """Standard normal deviates (float32) of the given shape, drawn from `rng` by table lookup."""
+    k = rng.integers(0, 65536, size=shape, dtype=np.uint16)
+    return np.take(_NORMAL_TABLE, k, out=out)
+
+
+def psf_margin(params: CameraParams) -> int:
+    """Samples to render beyond the scan edge so that the blur there sees real scene."""
+    return math.ceil(3.0 * params.psf_sigma_samples) if params.psf_sigma_samples > 0.0 else 0
+
+
+def apply_psf(image: F32, sigma_samples: float, out: F32 | None = None) -> F32:
+    """The image blurred by a Gaussian point-spread function of `sigma_samples` (edges reflected)."""
+    if sigma_samples <= 0.0:
+        return image
+    res = cv2.GaussianBlur(image, (0, 0), dst=out, sigmaX=sigma_samples, sigmaY=sigma_samples,
+                           borderType=cv2.BORDER_REFLECT)
+    return np.asarray(res, dtype=np.float32)
+
+
+def apply_sensor(radiance: F32, params: CameraParams, rng: np.random.Generator, *,
+                 out: F32 | None = None, ws: Workspace | None = None) -> F32:
+    """Detector output (FS) for an image of scene radiance: gain, offset, noise, saturation.
+
+    The result goes to `out` (or a new array); `ws` supplies scratch memory.
+    """
+    signal = np.multiply(radiance, np.float32(params.gain), out=out, dtype=np.float32)
+    if params.dark_level_fs:
+        signal += np.float32(params.dark_level_fs)
+    n_fs = params.full_scale_photoelectrons
+    e = params.electronic_noise_fs
+    shape = signal.shape
+    scratch = ws.array("sensor_a", shape) if ws is not None else np.empty(shape, np.float32)
+    if params.shot_noise == "poisson":
+        electrons = rng.poisson(np.maximum(signal, 0.0).astype(np.float64) * n_fs)
+        np.divide(electrons, n_fs, out=signal, casting="same_kind")
+        if e > 0.0:
+            noise = normal_deviates(rng, shape, out=scratch)
+            noise *= np.float32(e)
+            signal += noise
+    elif params.shot_noise == "gaussian":
+        sd = np.maximum(signal, np.float32(0.0), out=scratch)
+        sd *= np.float32(1.0 / n_fs)
+        if e > 0.0:
+            sd += np.float32(e * e)
+        np.sqrt(sd, out=sd)
+        noise = ws.array("sensor_b", shape) if ws is not None else np.empty(shape, np.float32)
+        sd *= normal_deviates(rng, shape, out=noise)
+        signal += sd
+    elif e > 0.0:
+        noise = normal_deviates(rng, shape, out=scratch)
+        noise *= np.float32(e)
+        signal += noise
+    if params.saturate:
+        np.clip(signal, 0.0, 1.0, out=signal)
+    return signal
