@@ -1,0 +1,272 @@
+"""The camera wire format: scan requests, scan frames and the device description as bytes.
+
+Shared by the Zenoh camera driver, the simulator's camera server, the frame
+recorder and the replay driver, and specified in docs/icd-zenoh.md. A frame
+is a fixed little-endian header (`FRAME_HEADER`, 160 bytes in version 1)
+followed by the samples in raster order (rows, cols, lines, elements) and an
+optional JSON object of extra values. Decoding checks magic, version and
+every length, and refuses with a FrameError naming the reason; the samples
+are a read-only numpy view of the received buffer (no copy).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from avgs_fsw.camera.driver import CameraInfo, FrameError, SampleType
+from avgs_fsw.core.scan import SCAN_FORMAT_VERSION, Scan, ScanRequest
+
+FRAME_MAGIC = b"AVGF"
+REQUEST_MAGIC = b"AVGQ"
+FRAME_FORMAT_VERSION = SCAN_FORMAT_VERSION
+"""Version of the frame, request and info layouts; a receiver refuses any other."""
+
+FRAME_HEADER = struct.Struct("<4sHHIIQQqqHHHHB3xIddd3d4ddQ")
+"""magic, version, header_len, flags, stream_id, frame_counter, request_id, t_request_us,
+t_exposure_us, rows, cols, lines, elements, sample_type, extra_len, center_u, center_v,
+half_width_tan, camera_pos_ned_m[3], camera_q_wxyz[4], pixel_clock_hz, samples_len."""
+
+REQUEST_STRUCT = struct.Struct("<4sHHQqdddHHHH8x")
+"""magic, version, length, request_id, t_request_us, center_u, center_v, half_width_tan,
+rows, cols, lines, elements, reserved."""
+
+FLAG_POSITION_VALID = 1 << 0
+FLAG_ATTITUDE_VALID = 1 << 1
+FLAG_PIXEL_CLOCK_VALID = 1 << 2
+FLAG_PLACEMENT_ADJUSTED = 1 << 3
+"""The device scanned a different placement than asked (clipped into its field of view)."""
+
+SAMPLE_TYPE_CODES: dict[SampleType, int] = {SampleType.U8: 1, SampleType.U16: 2, SampleType.F32: 3}
+_CODE_TO_TYPE = {v: k for k, v in SAMPLE_TYPE_CODES.items()}
+
+_U16_MAX = 0xFFFF
+_U32_MAX = 0xFFFF_FFFF
+_U64_MAX = 0xFFFF_FFFF_FFFF_FFFF
+
+
+@dataclass(frozen=True, slots=True)
+class FrameHeader:
+    """The checked header of one frame; `samples_offset` is where the samples start."""
+
+    format_version: int
+    header_len: int
+    flags: int
+    stream_id: int
+    frame_counter: int
+    request_id: int
+    t_request_us: int
+    t_exposure_us: int
+    grid: tuple[int, int]
+    samples: tuple[int, int]
+    sample_type: SampleType
+    center_tan: tuple[float, float]
+    half_width_tan: float
+    camera_pos_ned_m: tuple[float, float, float] | None
+    camera_q_wxyz: tuple[float, float, float, float] | None
+    pixel_clock_hz: float | None
+    samples_len: int
+    extra_len: int
+
+    @property
+    def placement_adjusted(self) -> bool:
+        return bool(self.flags & FLAG_PLACEMENT_ADJUSTED)
+
+
+def encode_request(request: ScanRequest) -> bytes:
+    """The 64-byte binary form of a scan request."""
+    rows, cols = request.grid
+    lines, elements = request.samples
+    _check_range("request_id", request.request_id, _U64_MAX)
+    for name, n in (("grid rows", rows), ("grid cols", cols), ("lines", lines), ("elements", elements)):
+        _check_range(name, n, _U16_MAX)
+    return REQUEST_STRUCT.pack(
+        REQUEST_MAGIC, FRAME_FORMAT_VERSION, REQUEST_STRUCT.size, request.request_id,
+        request.t_request_us, float(request.center_tan[0]), float(request.center_tan[1]),
+        float(request.half_width_tan), rows, cols, lines, elements)
+
+
+def decode_request(data: bytes | bytearray | memoryview) -> ScanRequest:
+    """A scan request from its binary form, or FrameError with the reason."""
+    buf = memoryview(data)
+    if len(buf) < 8:
+        raise FrameError("short", f"request of {len(buf)} bytes is shorter than its 8-byte preamble")
+    magic, version, length = struct.unpack_from("<4sHH", buf)
+    if magic != REQUEST_MAGIC:
+        raise FrameError("magic", f"request magic {bytes(magic)!r}, expected {REQUEST_MAGIC!r}")
+    if version != FRAME_FORMAT_VERSION:
+        raise FrameError("version", f"request format version {version}, this end reads {FRAME_FORMAT_VERSION}")
+    if length != REQUEST_STRUCT.size or len(buf) != REQUEST_STRUCT.size:
+        raise FrameError("size", f"request of {len(buf)} bytes (length field {length}), "
+                                 f"expected {REQUEST_STRUCT.size}")
+    (_, _, _, request_id, t_request_us, cu, cv, hw, rows, cols, lines, elements) = REQUEST_STRUCT.unpack(buf)
+    return ScanRequest(request_id=request_id, center_tan=(cu, cv), half_width_tan=hw,
+                       grid=(rows, cols), samples=(lines, elements), t_request_us=t_request_us)
+
+
+def encode_frame(scan: Scan, *, stream_id: int = 0, placement_adjusted: bool = False) -> bytes:
+    """The wire form of a scan: header, samples (little-endian, C order), extra values as JSON.
+
+    `stream_id` names the sender's run (a restarted server picks a new one, so
+    receivers can tell a counter reset from a replayed frame).
+    """
+    req = scan.request
+    rows, cols = req.grid
+    lines, elements = req.samples
+    arr = np.asarray(scan.subframes)
+    expected = (rows, cols, lines, elements)
+    if arr.shape != expected:
+        raise FrameError("geometry", f"subframes of shape {arr.shape} do not match the request's "
+                                     f"grid {req.grid} of {req.samples} samples {expected}")
+    st = SampleType.of_dtype(arr.dtype)
+    payload = np.ascontiguousarray(arr, dtype=st.dtype)
+    extra = json.dumps(scan.extra, separators=(",", ":")).encode() if scan.extra else b""
+    flags = 0
+    pos: tuple[float, ...] = (math.nan,) * 3
+    quat: tuple[float, ...] = (math.nan,) * 4
+    if scan.camera_pos_ned_m is not None:
+        flags |= FLAG_POSITION_VALID
+        pos = tuple(float(x) for x in scan.camera_pos_ned_m)
+    if scan.camera_q_wxyz is not None:
+        flags |= FLAG_ATTITUDE_VALID
+        quat = tuple(float(x) for x in scan.camera_q_wxyz)
+    if len(pos) != 3 or len(quat) != 4:
+        raise FrameError("range", f"camera pose needs 3 position and 4 quaternion values, got {pos} {quat}")
+    clock = math.nan
+    if scan.pixel_clock_hz is not None:
+        flags |= FLAG_PIXEL_CLOCK_VALID
+        clock = float(scan.pixel_clock_hz)
+    if placement_adjusted:
+        flags |= FLAG_PLACEMENT_ADJUSTED
+    _check_range("frame_counter", scan.frame_counter, _U64_MAX)
+    _check_range("request_id", req.request_id, _U64_MAX)
+    _check_range("stream_id", stream_id, _U32_MAX)
+    for name, n in (("grid rows", rows), ("grid cols", cols), ("lines", lines), ("elements", elements)):
+        _check_range(name, n, _U16_MAX)
+    header = FRAME_HEADER.pack(
+        FRAME_MAGIC, FRAME_FORMAT_VERSION, FRAME_HEADER.size, flags, stream_id,
+        scan.frame_counter, req.request_id, req.t_request_us, scan.t_exposure_us,
+        rows, cols, lines, elements, SAMPLE_TYPE_CODES[st], len(extra),
+        float(req.center_tan[0]), float(req.center_tan[1]), float(req.half_width_tan),
+        *pos, *quat, clock, payload.nbytes)
+    return b"".join((header, payload.data, extra))
+
+
+def read_header(data: bytes | bytearray | memoryview) -> FrameHeader:
+    """The header of a frame, checked against the buffer's length; FrameError otherwise."""
+    buf = memoryview(data)
+    if len(buf) < 8:
+        raise FrameError("short", f"frame of {len(buf)} bytes is shorter than its 8-byte preamble")
+    magic, version, header_len = struct.unpack_from("<4sHH", buf)
+    if magic != FRAME_MAGIC:
+        raise FrameError("magic", f"frame magic {bytes(magic)!r}, expected {FRAME_MAGIC!r}")
+    if version != FRAME_FORMAT_VERSION:
+        raise FrameError("version", f"frame format version {version}, this receiver reads {FRAME_FORMAT_VERSION}")
+    if header_len < FRAME_HEADER.size:
+        raise FrameError("header", f"header length field {header_len} is below the "
+                                   f"{FRAME_HEADER.size} bytes of version {version}")
+    if len(buf) < header_len:
+        raise FrameError("short", f"frame of {len(buf)} bytes is shorter than its {header_len}-byte header")
+    f = FRAME_HEADER.unpack_from(buf)
+    (_, _, _, flags, stream_id, counter, request_id, t_req, t_exp, rows, cols, lines, elements,
+     code, extra_len, cu, cv, hw) = f[:18]
+    pos, quat, clock, samples_len = f[18:21], f[21:25], f[25], f[26]
+    if code not in _CODE_TO_TYPE:
+        raise FrameError("sample_type", f"unknown sample type code {code}")
+    st = _CODE_TO_TYPE[code]
+    if min(rows, cols, lines, elements) < 1:
+        raise FrameError("geometry", f"grid ({rows}, {cols}) of ({lines}, {elements}) samples is empty")
+    expected = rows * cols * lines * elements * st.dtype.itemsize
+    if samples_len != expected:
+        raise FrameError("size", f"samples length field {samples_len} does not match grid ({rows}, {cols}) "
+                                 f"of ({lines}, {elements}) {st.value} samples ({expected} bytes)")
+    total = header_len + samples_len + extra_len
+    if len(buf) != total:
+        raise FrameError("size", f"frame of {len(buf)} bytes, its header announces {total} "
+                                 f"({header_len} header + {samples_len} samples + {extra_len} extra)")
+    return FrameHeader(
+        format_version=version, header_len=header_len, flags=flags, stream_id=stream_id,
+        frame_counter=counter, request_id=request_id, t_request_us=t_req, t_exposure_us=t_exp,
+        grid=(rows, cols), samples=(lines, elements), sample_type=st, center_tan=(cu, cv),
+        half_width_tan=hw,
+        camera_pos_ned_m=tuple(pos) if flags & FLAG_POSITION_VALID else None,
+        camera_q_wxyz=tuple(quat) if flags & FLAG_ATTITUDE_VALID else None,
+        pixel_clock_hz=clock if flags & FLAG_PIXEL_CLOCK_VALID else None,
+        samples_len=samples_len, extra_len=extra_len)
+
+
+def decode(data: bytes | bytearray | memoryview) -> tuple[FrameHeader, Scan]:
+    """Header and scan of a frame; the samples are a read-only view of `data`."""
+    h = read_header(data)
+    n = h.grid[0] * h.grid[1] * h.samples[0] * h.samples[1]
+    samples = np.frombuffer(data, dtype=h.sample_type.dtype, count=n, offset=h.header_len)
+    samples = samples.reshape(h.grid + h.samples)
+    extra: dict[str, float] = {}
+    if h.extra_len:
+        start = h.header_len + h.samples_len
+        try:
+            parsed = json.loads(bytes(memoryview(data)[start:start + h.extra_len]))
+            if not isinstance(parsed, dict):
+                raise ValueError("not an object")
+            extra = {str(k): float(v) for k, v in parsed.items()}
+        except (ValueError, TypeError) as exc:
+            raise FrameError("extra", f"extra values are not a JSON object of numbers: {exc}") from None
+    request = ScanRequest(request_id=h.request_id, center_tan=h.center_tan, half_width_tan=h.half_width_tan,
+                          grid=h.grid, samples=h.samples, t_request_us=h.t_request_us)
+    scan = Scan(request=request, frame_counter=h.frame_counter, t_exposure_us=h.t_exposure_us,
+                subframes=samples, camera_pos_ned_m=h.camera_pos_ned_m, camera_q_wxyz=h.camera_q_wxyz,
+                pixel_clock_hz=h.pixel_clock_hz, format_version=h.format_version, extra=extra)
+    return h, scan
+
+
+def decode_frame(data: bytes | bytearray | memoryview) -> Scan:
+    """The scan of a frame, or FrameError (wrong magic or version, short payload, size mismatch)."""
+    return decode(data)[1]
+
+
+def encode_info(info: CameraInfo) -> bytes:
+    """The device description as a JSON object (the answer on `.../camera/info`)."""
+    d: dict[str, Any] = asdict(info)
+    d["sample_type"] = info.sample_type.value
+    d["format_version"] = FRAME_FORMAT_VERSION
+    return json.dumps(d, separators=(",", ":")).encode()
+
+
+def decode_info(data: bytes | bytearray | memoryview) -> CameraInfo:
+    """A device description from its JSON form, or FrameError naming what is wrong."""
+    try:
+        d = json.loads(bytes(data))
+    except ValueError as exc:
+        raise FrameError("info", f"camera info is not JSON: {exc}") from None
+    if not isinstance(d, dict):
+        raise FrameError("info", "camera info is not a JSON object")
+    version = d.pop("format_version", None)
+    if version != FRAME_FORMAT_VERSION:
+        raise FrameError("version", f"camera info format version {version}, this end reads {FRAME_FORMAT_VERSION}")
+    try:
+        return CameraInfo(
+            driver=str(d["driver"]), model=str(d["model"]),
+            grid=_int_pair(d["grid"]), samples=_int_pair(d["samples"]),
+            sample_type=SampleType(d["sample_type"]),
+            tfv_half_tan=(float(d["tfv_half_tan"][0]), float(d["tfv_half_tan"][1])),
+            max_sfv_half_tan=float(d["max_sfv_half_tan"]),
+            pixel_clock_hz=None if d.get("pixel_clock_hz") is None else float(d["pixel_clock_hz"]),
+            tfv_shape=str(d.get("tfv_shape", "rectangle")),
+            flexible_raster=bool(d.get("flexible_raster", True)))
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise FrameError("info", f"camera info is missing or has a bad field: {exc!r}") from None
+
+
+def _int_pair(v: Any) -> tuple[int, int]:
+    a, b = v
+    return int(a), int(b)
+
+
+def _check_range(name: str, value: int, top: int) -> None:
+    if not 0 <= value <= top:
+        raise FrameError("range", f"{name} {value} is outside 0..{top}")
