@@ -1,0 +1,319 @@
+"""The executive: the flight software's 1 Hz rate group around the pure guidance step.
+
+It owns time. A cycle starts when vehicle time (the position message's time)
+crosses the next cycle boundary. Each cycle:
+
+1. take the scan answering the request placed last cycle (the camera exposes
+   it now, at the boundary);
+2. run `guidance.step` with the vehicle state and that scan;
+3. send what the step commands (bias, landing target, gimbal), the scores and
+   the decisions (STATUSTEXT), then the end-of-cycle marker.
+
+In lockstep the simulator waits at the boundary for that marker, so the scan
+is exposed at the boundary time and the run is deterministic; in real time
+the same code runs against the wall-paced vehicle. A cycle that starts late
+by one period or more is an overrun: reported, counted, never caught up by
+replaying old cycles. If no vehicle message arrives for `link_timeout_s` of
+wall time the executive says so and steps the guidance with no state (it
+falls back: no steering on stale data).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from dataclasses import replace as dc_replace
+from pathlib import Path
+from typing import IO, Any
+
+from avgs_fsw.camera.driver import CameraDriver
+from avgs_fsw.core.guidance import (
+    Commands,
+    Event,
+    GuidanceInputs,
+    GuidanceParams,
+    GuidanceState,
+    Mode,
+    camera_pose,
+    initial_state,
+    step,
+)
+from avgs_fsw.core.scan import Scan, ScanRequest
+from avgs_fsw.core.vehicle import VehicleState
+from avgs_fsw.link.mavlink import FswLink
+from avgs_fsw.link.messages import (
+    BiasVelocity,
+    CycleMarker,
+    GimbalPitchYaw,
+    LandingTarget,
+    Scores,
+    Severity,
+)
+from avgs_fsw.params import param
+
+log = logging.getLogger(__name__)
+
+_US = 1_000_000
+
+
+@dataclass(frozen=True, slots=True)
+class ExecutiveParams:
+    """Timing of the rate group and of its supervision."""
+
+    cycle_s: float = param(1.0, unit="s", min=0.05, max=10.0, doc="guidance cycle period (vehicle time)")
+    scan_timeout_s: float = param(0.5, unit="s", min=0.001, max=10.0,
+                                  doc="how long a cycle waits for the camera (wall time)")
+    link_timeout_s: float = param(3.0, unit="s", min=0.1, max=600.0,
+                                  doc="no vehicle message for this long (wall time): link lost")
+    poll_s: float = param(0.005, unit="s", min=0.0, max=1.0, doc="longest wait for link traffic")
+    exit_when_landed: bool = param(True, doc="stop after the cycle that sees touchdown")
+
+
+@dataclass
+class CycleRecord:
+    """What one cycle did, for the events log and the statistics."""
+
+    cycle: int
+    t_us: int
+    mode: str
+    overrun_cycles: int
+    scan_frame: int | None
+    step_ms: float
+    latency_ms: float | None
+    """Scan received to last command sent (wall), when a scan came in this cycle."""
+
+
+@dataclass
+class ExecutiveStats:
+    cycles: int = 0
+    overruns: int = 0
+    missed_cycles: int = 0
+    scans: int = 0
+    scans_missing: int = 0
+    link_losses: int = 0
+    latencies_ms: list[float] = field(default_factory=list)
+
+
+class Executive:
+    """Runs guidance on vehicle time over a link and a camera driver."""
+
+    def __init__(self, link: FswLink, camera: CameraDriver, guidance: GuidanceParams,
+                 params: ExecutiveParams | None = None, events: IO[str] | None = None,
+                 wall_clock: Callable[[], float] = time.monotonic) -> None:
+        self.link = link
+        self.camera = camera
+        self.guidance = guidance
+        self.params = params or ExecutiveParams()
+        self.events = events
+        self.stats = ExecutiveStats()
+        self.state: GuidanceState = initial_state()
+        self._clock = wall_clock
+        self._cycle_us = int(round(self.params.cycle_s * _US))
+        self._next_us: int | None = None
+        self._outstanding: ScanRequest | None = None
+        self._last_rx_s = wall_clock()
+        self._rx_seen = 0
+        self._link_lost = False
+        self._stop = False
+
+    # -- the loop ---------------------------------------------------------------
+
+    def stop(self) -> None:
+        """Ask the loop to return after the current iteration."""
+        self._stop = True
+
+    @property
+    def landed(self) -> bool:
+        return self.state.mode is Mode.LANDED
+
+    def run(self, max_wall_s: float | None = None) -> int:
+        """Run until stopped, landed (if so configured) or `max_wall_s` elapses; 0 on a clean exit."""
+        start = self._clock()
+        self._write({"kind": "start", "cycle_s": self.params.cycle_s,
+                     "guidance": {"fom": self.guidance.fom, "rule": self.guidance.rule,
+                                  "steer": self.guidance.steer,
+                                  "hysteresis_margin": self.guidance.hysteresis_margin}})
+        while not self._stop:
+            self.spin_once()
+            if self.landed and self.params.exit_when_landed:
+                break
+            if max_wall_s is not None and self._clock() - start > max_wall_s:
+                log.warning("stopping: %.1f s of wall time elapsed", max_wall_s)
+                break
+        self._write({"kind": "stop", **self.summary()})
+        return 0
+
+    def spin_once(self) -> None:
+        """Read the link once and run a cycle if vehicle time has crossed a boundary."""
+        self.link.poll(self.params.poll_s)
+        rx = self.link.stats.rx_packets
+        now_s = self._clock()
+        if rx != self._rx_seen:
+            self._rx_seen = rx
+            self._last_rx_s = now_s
+            if self._link_lost:
+                self._link_lost = False
+                self._say(Event(self.link.vehicle_time_us or 0, "link", "vehicle link back"))
+        state = self.link.latest_state()
+        if state is None:
+            return
+        t_us = state.t_us
+        if self._next_us is None:
+            self._next_us = -(-t_us // self._cycle_us) * self._cycle_us
+        if t_us >= self._next_us:
+            behind = (t_us - self._next_us) // self._cycle_us
+            boundary = self._next_us + behind * self._cycle_us
+            self._cycle(boundary, int(behind))
+            self._next_us = boundary + self._cycle_us
+        elif not self._link_lost and now_s - self._last_rx_s > self.params.link_timeout_s:
+            self._lose_link(now_s - self._last_rx_s)
+
+    # -- one cycle --------------------------------------------------------------
+
+    def _cycle(self, t_us: int, overrun_cycles: int) -> None:
+        k = t_us // self._cycle_us
+        if overrun_cycles:
+            self.stats.overruns += 1
+            self.stats.missed_cycles += overrun_cycles
+            self._say(Event(t_us, "overrun", f"cycle {k} started {overrun_cycles} period(s) late",
+                            {"missed": overrun_cycles}), severity=Severity.WARNING)
+        scan: Scan | None = None
+        t_scan: float | None = None
+        if self._outstanding is not None:
+            scan = self.camera.scan(self._outstanding, self.params.scan_timeout_s)
+            t_scan = time.perf_counter()
+            if scan is None:
+                self.stats.scans_missing += 1
+            else:
+                self.stats.scans += 1
+        t0 = time.perf_counter()
+        vehicle = self.link.latest_state()
+        if scan is not None and vehicle is not None:
+            scan = pose_at_exposure(scan, vehicle, self.guidance)
+        self.state, cmds, events = step(self.state, GuidanceInputs(t_us, vehicle, scan), self.guidance)
+        step_ms = (time.perf_counter() - t0) * 1e3
+        self._outstanding = cmds.scan_request
+        self._send(k, t_us, cmds)
+        latency_ms = (time.perf_counter() - t_scan) * 1e3 if (t_scan is not None and scan) else None
+        if latency_ms is not None:
+            self.stats.latencies_ms.append(latency_ms)
+        for ev in events:
+            self._say(ev)
+        self.link.send_cycle_marker(CycleMarker(cycle=int(k), t_us=int(t_us)))
+        self.stats.cycles += 1
+        rec = CycleRecord(int(k), int(t_us), self.state.mode.name.lower(), overrun_cycles,
+                          int(scan.frame_counter) if scan is not None else None, step_ms, latency_ms)
+        self._write({"kind": "cycle", **asdict(rec), "commands": _commands_json(cmds)})
+
+    def _send(self, k: int, t_us: int, cmds: Commands) -> None:
+        if cmds.bias_vel_ne_mps is not None:
+            self.link.send_bias_velocity(BiasVelocity(t_us=t_us, vel_ne_mps=cmds.bias_vel_ne_mps))
+        if cmds.landing_target_ne_m is not None:
+            z = cmds.ground_z_ned_m if cmds.ground_z_ned_m is not None else 0.0
+            n, e = cmds.landing_target_ne_m
+            self.link.send_landing_target(LandingTarget(t_us=t_us, pos_ned_m=(n, e, z)))
+        if cmds.gimbal_pitch_yaw_deg is not None:
+            pitch, yaw = cmds.gimbal_pitch_yaw_deg
+            self.link.send_gimbal_pitch_yaw(GimbalPitchYaw(math.radians(pitch), math.radians(yaw)))
+        if cmds.foms is not None:
+            flat = tuple(float(v) for row in cmds.foms for v in row)
+            grid = (len(cmds.foms), len(cmds.foms[0]) if cmds.foms else 0)
+            self.link.send_scores(Scores(t_us=t_us, cycle=int(k), grid=grid, fom=flat,
+                                         choice=cmds.chosen_index))
+
+    def _lose_link(self, silent_s: float) -> None:
+        self._link_lost = True
+        self.stats.link_losses += 1
+        t_us = self.link.vehicle_time_us or 0
+        self._say(Event(t_us, "link", f"vehicle link lost: silent for {silent_s:.1f} s"),
+                  severity=Severity.WARNING)
+        # Step with no vehicle state: the guidance falls back and commands no steering on old data.
+        self.state, cmds, events = step(self.state, GuidanceInputs(t_us, None, None), self.guidance)
+        self._outstanding = None
+        self._send(t_us // self._cycle_us, t_us, cmds)
+        for ev in events:
+            self._say(ev, severity=Severity.WARNING)
+
+    # -- reporting --------------------------------------------------------------
+
+    def _say(self, ev: Event, severity: Severity = Severity.INFO) -> None:
+        if ev.kind in ("fallback", "scan_rejected", "link", "overrun"):
+            severity = Severity.WARNING
+        if ev.kind != "request":
+            self.link.send_status_text(f"AVGS {ev.text}", severity)
+        log.info("%s: %s", ev.kind, ev.text)
+        self._write({"kind": "event", "t_us": ev.t_us, "event": ev.kind, "text": ev.text,
+                     "data": _jsonable(dict(ev.data))})
+
+    def _write(self, obj: dict[str, Any]) -> None:
+        if self.events is None:
+            return
+        self.events.write(json.dumps(obj, separators=(",", ":")) + "\n")
+        self.events.flush()
+
+    def summary(self) -> dict[str, Any]:
+        s = self.state
+        return {
+            "cycles": self.stats.cycles, "overruns": self.stats.overruns,
+            "missed_cycles": self.stats.missed_cycles, "scans": self.stats.scans,
+            "scans_missing": self.stats.scans_missing, "link_losses": self.stats.link_losses,
+            "mode": s.mode.name.lower(), "decisions": s.decisions, "scans_rejected": s.scans_rejected,
+            "fallbacks": s.fallbacks,
+        }
+
+
+def pose_at_exposure(scan: Scan, vehicle: VehicleState, guidance: GuidanceParams,
+                     max_gap_s: float = 0.5) -> Scan:
+    """The scan with the camera pose at its exposure, from navigation, if the camera did not give one.
+
+    The navigation state nearest the exposure is moved on (or back) along its
+    velocity to the exposure time; a state further than `max_gap_s` from it is
+    not used (the guidance then falls back on the pose it placed the scan with).
+    """
+    if scan.camera_pos_ned_m is not None and scan.camera_q_wxyz is not None:
+        return scan
+    dt = (scan.t_exposure_us - vehicle.t_us) / _US
+    if abs(dt) > max_gap_s:
+        return scan
+    pose = camera_pose(vehicle, guidance)
+    p, v = pose.pos_ned_m, vehicle.vel_ned_mps
+    return dc_replace(scan, camera_pos_ned_m=(p[0] + v[0] * dt, p[1] + v[1] * dt, p[2] + v[2] * dt),
+                      camera_q_wxyz=pose.q_wxyz)
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, (str, int, float, bool)) or v is None:
+        return v
+    if hasattr(v, "item"):
+        return _jsonable(v.item())
+    return str(v)
+
+
+def _commands_json(c: Commands) -> dict[str, Any]:
+    out = {k: _jsonable(getattr(c, k)) for k in (
+        "bias_vel_ne_mps", "landing_target_ne_m", "gimbal_pitch_yaw_deg", "foms", "chosen_index",
+        "pip_ne_m", "predicted_impact_ne_m", "time_to_go_s")}
+    if c.scan_request is not None:
+        r = c.scan_request
+        out["scan_request"] = {"id": r.request_id, "center_tan": list(r.center_tan),
+                               "half_width_tan": r.half_width_tan}
+    return out
+
+
+def open_events(path: Path | None) -> IO[str] | None:
+    """The events log (JSON lines), appended to, or None."""
+    if path is None:
+        return None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return open(path, "a", encoding="utf-8")  # noqa: SIM115 - closed by the caller
+

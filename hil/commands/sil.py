@@ -1,0 +1,50 @@
+"""`avgs sil`: one software-in-the-loop landing, flight software and simulator as two processes."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from hil.sil import MODES, Progress, SilOptions, default_run_dir, run_sil
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("sil", help="fly one software-in-the-loop landing (the main job)",
+                       description=__doc__ + " With no arguments: a guided lockstep landing on paper-digital.")
+    p.add_argument("--scenario", default="paper-digital", metavar="NAME|FILE",
+                   help="a shipped scenario or a TOML file (default paper-digital)")
+    p.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
+    p.add_argument("--mode", default="guided", choices=sorted(MODES), help="guidance mode (default guided)")
+    pace = p.add_mutually_exclusive_group()
+    pace.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
+                      help="the simulator waits for the flight software every cycle (default)")
+    pace.add_argument("--realtime", dest="lockstep", action="store_false", help="paced by the wall clock")
+    p.add_argument("--out", type=Path, default=None, help="run directory (default runs/<time>-<scenario>-...)")
+    p.add_argument("--gcs", default="udpout:127.0.0.1:14550", metavar="URL",
+                   help="where the simulator routes MAVLink for a ground station ('none': nowhere)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                   help="override a scenario value (repeatable)")
+    p.add_argument("--no-plots", action="store_true", help="skip the pictures")
+    p.add_argument("--timeout", type=float, default=600.0, help="give up after this many wall seconds")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    out = args.out or default_run_dir(args.scenario, args.seed, args.mode)
+    opts = SilOptions(scenario=args.scenario, seed=args.seed, mode=args.mode, lockstep=args.lockstep,
+                      out=out, gcs_url=None if args.gcs.lower() == "none" else args.gcs,
+                      overrides=tuple(args.overrides), timeout_s=args.timeout, plots=not args.no_plots)
+    bar = Progress()
+    bar.update(f"{args.mode} landing on {args.scenario}, seed {args.seed}: starting (run directory {out})", True)
+    summary = run_sil(opts, progress=bar.update)
+    td = summary.get("touchdown") or {}
+    bar.update(f"touchdown {summary['verdict']} at ({td.get('x_m', float('nan')):.1f}, "
+               f"{td.get('y_m', float('nan')):.1f}) m, {summary['propellant_used_kg']:.1f} kg propellant, "
+               f"{summary['cycles']} cycles in {summary['wall_time_s']:.1f} s", True)
+    print(json.dumps({k: summary[k] for k in ("scenario", "seed", "mode", "verdict", "reasons", "touchdown",
+                                              "propellant_used_kg", "cycles", "missed_cycles", "sim_time_s",
+                                              "wall_time_s")}, indent=1))
+    print(f"run directory: {out}")
+    return 0

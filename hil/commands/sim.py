@@ -1,0 +1,65 @@
+"""`avgs sim`: run the simulator (lander, gimbal, camera, ground) behind MAVLink and Zenoh."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from avgs_fsw.params import parse_overrides
+from hil.errors import UsageError
+from sim_bridge.app import SimOptions, World, run_sim
+from sim_bridge.scenario import load_scenario, shipped_names
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("sim", help="run the simulator (vehicle, camera and ground stand-in)",
+                       description=__doc__)
+    p.add_argument("--scenario", default="paper-digital", metavar="NAME|FILE",
+                   help=f"a shipped scenario ({', '.join(shipped_names())}) or a TOML file")
+    p.add_argument("--seed", type=int, default=0, help="run seed (surface, start, noise)")
+    p.add_argument("--mavlink", required=True, metavar="URL",
+                   help="link to the flight software, e.g. udpin:127.0.0.1:14540")
+    p.add_argument("--gcs", default="udpout:127.0.0.1:14550", metavar="URL",
+                   help="ground-station link (routed like an autopilot); 'none' for no ground station")
+    p.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT",
+                   help="Zenoh endpoint for the camera server (default tcp/127.0.0.1:7447)")
+    p.add_argument("--vehicle-id", default="lander1", help="vehicle id in the Zenoh keys")
+    pace = p.add_mutually_exclusive_group()
+    pace.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
+                      help="wait for the flight software at every cycle (default)")
+    pace.add_argument("--realtime", dest="lockstep", action="store_false",
+                      help="pace vehicle time with the wall clock (for hardware in the loop)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                   help="override a scenario value, e.g. sun.elevation_deg=45 (repeatable)")
+    p.add_argument("--tlog", type=Path, default=None, help="write the MAVLink telemetry log here")
+    p.add_argument("--result", type=Path, default=None, help="write the run record (JSON) here")
+    p.add_argument("--scans", type=Path, default=None, help="save every scan served into this directory")
+    p.add_argument("--report-pose", action="store_true",
+                   help="put the true camera pose in every frame (a camera that knows its pose)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    overrides = parse_overrides(args.overrides)
+    scenario = load_scenario(args.scenario, overrides)
+    if args.seed < 0:
+        raise UsageError(f"--seed {args.seed}: must be non-negative")
+    world = World(scenario, args.seed, report_pose=args.report_pose)
+    gcs = None if args.gcs.lower() == "none" else args.gcs
+    opts = SimOptions(mavlink_url=args.mavlink, gcs_url=gcs,
+                      zenoh_listen=tuple(args.zenoh_listen or ["tcp/127.0.0.1:7447"]),
+                      vehicle_id=args.vehicle_id, lockstep=args.lockstep, tlog_path=args.tlog,
+                      result_path=args.result, scans_dir=args.scans)
+
+    def progress(p: dict[str, Any]) -> None:
+        print(json.dumps({"progress": p}), file=sys.stderr, flush=True)
+
+    record = run_sim(world, opts, progress)
+    summary = {k: record[k] for k in ("scenario", "seed", "end", "verdict", "reasons", "touchdown",
+                                      "propellant_used_kg", "cycles", "missed_cycles", "sim_time_s",
+                                      "wall_time_s")}
+    print(json.dumps(summary, indent=1))
+    return 0 if record["end"] == "touchdown" else 1

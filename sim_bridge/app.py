@@ -1,0 +1,406 @@
+"""The simulator program: the world of a scenario behind a MAVLink vehicle and a Zenoh camera.
+
+`World` holds what a run simulates: the surface and its radiance, the lander,
+the gimbal and the camera, each with its own seeded random stream. `run_sim`
+puts it behind the links and flies it:
+
+- lockstep: at each cycle boundary the state goes out and the simulator waits
+  (routing MAVLink, serving camera queries in its own thread) until the flight
+  software's end-of-cycle marker, or a timeout counted as a missed cycle;
+  then it applies the newest commands and integrates to the next boundary.
+  Deterministic, and as fast as the two programs can go.
+- realtime: the same integration paced by the wall clock; commands are
+  applied when they arrive and camera queries are answered from a worker
+  thread under a lock.
+
+The run record (`--result`) is JSON: the start drawn, the touchdown report,
+propellant, cycles, missed cycles, timings and the true trajectory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from avgs_fsw.core.rotation import quat_conjugate, rotate
+from avgs_fsw.core.scan import Scan, ScanRequest
+from avgs_fsw.core.vehicle import VehicleState
+from sim_bridge.camera.gimbal import GimbalCommand, GimbalState, camera_attitude, step_gimbal
+from sim_bridge.camera.radiance_map import RadianceMap
+from sim_bridge.camera.render import take_scan
+from sim_bridge.camera_server import CameraServer, CameraServerOptions, info_from_camera_params
+from sim_bridge.errors import SimError
+from sim_bridge.lander import (
+    InitialConditions,
+    Lander,
+    LanderState,
+    TouchdownReport,
+    flat_ground,
+    initial_state,
+    judge_touchdown,
+    navigate,
+    state_on_contour,
+    to_vehicle_state,
+)
+from sim_bridge.link.mavlink_vehicle import VehicleLink
+from sim_bridge.scenario import Scenario, Start, draw_start
+from sim_bridge.surface.cache import cached_radiance, cached_surface
+from sim_bridge.surface.model import Surface
+
+log = logging.getLogger(__name__)
+
+_US = 1_000_000
+
+#: Separate random streams of a run, so that adding draws to one never changes another.
+STREAMS = ("start", "wind", "navigation", "camera")
+
+
+def streams(seed: int) -> dict[str, np.random.Generator]:
+    """One generator per stream, all from the run seed."""
+    children = np.random.SeedSequence(seed).spawn(len(STREAMS))
+    return {name: np.random.default_rng(s) for name, s in zip(STREAMS, children, strict=True)}
+
+
+def unguided_offset_ne_m(scenario: Scenario, start: Start) -> tuple[float, float]:
+    """Where the unguided lander touches down relative to its start point (flat ground, no wind)."""
+    params = dataclasses.replace(scenario.lander, wind=dataclasses.replace(
+        scenario.lander.wind, steady_ne_mps=(0.0, 0.0), gust_sigma_mps=0.0, gust_sigma_vertical_mps=0.0))
+    state = _start_state(params, start, (0.0, 0.0), 0.0)
+    lander = Lander(params, flat_ground(0.0), None, state=state)
+    end = lander.fly(None, cycle_s=1.0, max_time_s=scenario.run.max_sim_s)
+    if end.touchdown is None:
+        raise SimError("the nominal descent did not reach the ground: check [initial] and [lander]")
+    return (end.touchdown.pos_ned_m[0], end.touchdown.pos_ned_m[1])
+
+
+def _start_state(params: Any, start: Start, ne: tuple[float, float], ground_m: float) -> LanderState:
+    if start.on_contour:
+        return state_on_contour(start.alt_m, ne, start.heading_deg, start.flight_path_angle_deg,
+                                params=params, ground_height_m=ground_m)
+    cond = InitialConditions(alt_m=start.alt_m, speed_mps=start.speed_mps,
+                             flight_path_angle_deg=start.flight_path_angle_deg,
+                             heading_deg=start.heading_deg, north_m=ne[0], east_m=ne[1])
+    return initial_state(params, cond, ground_height_m=ground_m)
+
+
+@dataclass
+class TrajectoryRecorder:
+    """True state samples at a fixed rate of vehicle time."""
+
+    rate_hz: float
+    rows: list[tuple[float, ...]] = field(default_factory=list)
+    _next_t_s: float = 0.0
+
+    COLUMNS = ("t_s", "north_m", "east_m", "alt_m", "vn_mps", "ve_mps", "vd_mps",
+               "bias_n_mps", "bias_e_mps", "propellant_kg", "thrust_n")
+
+    def add(self, s: LanderState, ground_m: float, force: bool = False) -> None:
+        if not force and s.t_s + 1e-9 < self._next_t_s:
+            return
+        self._next_t_s = s.t_s + 1.0 / self.rate_hz
+        self.rows.append((s.t_s, s.pos_ned_m[0], s.pos_ned_m[1], -s.pos_ned_m[2] - ground_m,
+                          *s.vel_ned_mps, *s.bias_applied_ne_mps, s.propellant_kg, s.thrust_n))
+
+
+class World:
+    """A scenario's world for one seed: surface, lander, gimbal and camera."""
+
+    def __init__(self, scenario: Scenario, seed: int, *, report_pose: bool = False) -> None:
+        self.scenario = scenario
+        self.seed = int(seed)
+        self.rng = streams(self.seed)
+        t0 = time.perf_counter()
+        self.surface: Surface = cached_surface(scenario.surface_preset, scenario.surface_params, seed)
+        radiance = cached_radiance(self.surface, scenario.surface_preset, scenario.surface_params, seed,
+                                   scenario.sun.sun())
+        self.scene = RadianceMap.build(self.surface, radiance)
+        self.setup_s = time.perf_counter() - t0
+        self.start = draw_start(scenario.initial, self.surface.center_ne_m, self.rng["start"])
+        off = unguided_offset_ne_m(scenario, self.start)
+        ne = (self.start.aim_ne_m[0] - off[0], self.start.aim_ne_m[1] - off[1])
+        state = _start_state(scenario.lander, self.start, ne, self.surface.height_at(*ne))
+        self.lander = Lander(scenario.lander, self.surface.height_at, self.rng["wind"], state=state)
+        self.gimbal = GimbalState()
+        self.gimbal_cmd: GimbalCommand | None = None
+        self.frame_counter = 0
+        self.report_pose = report_pose
+        self.lock = threading.Lock()
+        self.trajectory = TrajectoryRecorder(scenario.run.record_rate_hz)
+        self._record()
+
+    @property
+    def t_us(self) -> int:
+        return int(self.lander.state.t_us)
+
+    def _record(self, force: bool = False) -> None:
+        s = self.lander.state
+        self.trajectory.add(s, self.surface.height_at(s.pos_ned_m[0], s.pos_ned_m[1]), force)
+
+    def camera_q(self, body_q: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+        return camera_attitude(body_q, self.gimbal, self.scenario.gimbal)
+
+    def vehicle_state(self) -> VehicleState:
+        """What navigation reports now (with the scenario's noise), camera attitude included."""
+        sol = navigate(self.lander.state, self.scenario.lander, self.surface.height_at,
+                       self.scenario.navigation, self.rng["navigation"])
+        vs = to_vehicle_state(sol)
+        return dataclasses.replace(vs, gimbal_q_wxyz=self.camera_q(vs.att_q_wxyz))
+
+    def point_gimbal(self, pitch_rad: float, yaw_rad: float) -> None:
+        """An earth-frame pitch (down negative, MAVLink) and yaw (from north) as gimbal angles."""
+        boresight_ned = np.array([math.cos(pitch_rad) * math.cos(yaw_rad),
+                                  math.cos(pitch_rad) * math.sin(yaw_rad), -math.sin(pitch_rad)])
+        b = rotate(quat_conjugate(self.lander.state.q_wxyz), boresight_ned)
+        self.gimbal_cmd = GimbalCommand(math.atan2(math.hypot(b[0], b[1]), b[2]), math.atan2(b[1], b[0]))
+
+    def advance_to(self, t_s: float, bias_ne_mps: tuple[float, float] | None, step_s: float) -> None:
+        """Integrate to `t_s` in steps of at most `step_s`, recording the trajectory.
+
+        Once landed, vehicle time still runs on (the lander stands still), so the
+        flight software's cycles go on and it sees the touchdown.
+        """
+        if self.lander.landed:
+            if t_s * _US > self.lander.state.t_us:
+                with self.lock:
+                    self.lander.state = dataclasses.replace(self.lander.state, t_us=int(round(t_s * _US)))
+            return
+        while self.lander.state.t_s < t_s - 1e-9 and not self.lander.landed:
+            t_next = min(self.lander.state.t_s + step_s, t_s)
+            dt = t_next - self.lander.state.t_s
+            with self.lock:
+                self.lander.advance_to(t_next, bias_ne_mps)
+                self.gimbal = step_gimbal(self.gimbal, dt, self.gimbal_cmd, self.scenario.gimbal)
+            self._record()
+        self._record(force=self.lander.landed)
+
+    def render(self, request: ScanRequest) -> Scan:
+        """The scan exposed now for `request` (the Zenoh server's render callback)."""
+        with self.lock:
+            s = self.lander.state
+            q = self.camera_q(s.q_wxyz)
+            self.frame_counter += 1
+            scan = take_scan(request, s.pos_ned_m, q, self.scene, self.scenario.camera, self.rng["camera"],
+                             frame_counter=self.frame_counter, t_exposure_us=int(s.t_us))
+        if not self.report_pose:
+            # A real dissector does not know its pose: the flight software takes it from navigation.
+            scan = dataclasses.replace(scan, camera_pos_ned_m=None, camera_q_wxyz=None)
+        return scan
+
+    def judge(self) -> TouchdownReport:
+        return judge_touchdown(self.lander.state, self.surface, self.scenario.touchdown,
+                               hazard_params=self.scenario.hazard)
+
+
+@dataclass(frozen=True, slots=True)
+class SimOptions:
+    """How `run_sim` connects and paces the world."""
+
+    mavlink_url: str
+    gcs_url: str | None
+    zenoh_listen: tuple[str, ...]
+    vehicle_id: str = "lander1"
+    lockstep: bool = True
+    tlog_path: Path | None = None
+    result_path: Path | None = None
+    scans_dir: Path | None = None
+    step_s: float = 0.05
+    linger_s: float = 0.2
+    """After the last cycle: keep routing this long (wall) so the last messages reach the ground station."""
+    landed_cycles: int = 1
+    """Cycles run on the ground after touchdown, so the flight software sees it."""
+
+
+@dataclass
+class SimStats:
+    cycles: int = 0
+    missed_cycles: int = 0
+    steering_cycles: int = 0
+    wall_time_s: float = 0.0
+
+
+class _Stop:
+    def __init__(self) -> None:
+        self.flag = False
+
+    def __call__(self, signum: int, frame: object) -> None:
+        self.flag = True
+
+
+def run_sim(world: World, opts: SimOptions, progress: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Fly the world behind MAVLink and Zenoh until touchdown (or the time limit); the run record."""
+    sc = world.scenario
+    stats = SimStats()
+    stop = _Stop()
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    wall0 = time.perf_counter()
+    info = info_from_camera_params(sc.camera)
+    render: Callable[[ScanRequest], Scan] = world.render
+    if opts.scans_dir is not None:
+        render = _saving(world.render, opts.scans_dir)
+    server = CameraServer(render, info, CameraServerOptions(vehicle=opts.vehicle_id,
+                                                            listen=opts.zenoh_listen))
+    link = VehicleLink(opts.mavlink_url, opts.gcs_url, tlog_path=opts.tlog_path)
+    reason = "touchdown"
+    try:
+        server.start(threaded=not opts.lockstep)
+        # Wait for the flight software to be there (its heartbeat), serving the camera meanwhile.
+        deadline = time.monotonic() + sc.run.connect_timeout_s
+        first = world.vehicle_state()
+        link.publish_state(first, force=True, propellant_fraction=_fuel(world))
+        while link.fsw_heartbeat is None and not stop.flag:
+            link.pump(0.02)
+            server.poll(0.0)
+            link.publish_state(dataclasses.replace(first, t_us=world.t_us), force=False)
+            if time.monotonic() > deadline:
+                raise SimError(f"no heartbeat from the flight software within {sc.run.connect_timeout_s:g} s")
+        cycle_us = int(round(sc.run.cycle_s * _US))
+        k = world.t_us // cycle_us
+        wall_start = time.monotonic()
+        t_sim0 = world.lander.state.t_s
+        landed_cycles = 0
+        while not stop.flag:
+            t_us = k * cycle_us
+            if t_us > world.t_us:
+                _integrate(world, link, server, t_us / _US, opts, sc, stop, wall_start, t_sim0)
+                if stop.flag:
+                    break
+            if world.lander.landed:
+                # one more cycle on the ground, so the flight software sees the touchdown
+                landed_cycles += 1
+                if landed_cycles > opts.landed_cycles:
+                    break
+            link.publish_state(world.vehicle_state(), force=True, propellant_fraction=_fuel(world))
+            if opts.lockstep:
+                ok = link.wait_for_cycle_marker(k, sc.run.lockstep_timeout_s, t_us=t_us,
+                                                on_idle=lambda: server.poll(0.001))
+                server.poll(0.0)
+                if not ok:
+                    stats.missed_cycles += 1
+                    log.warning("cycle %d: no answer from the flight software in %.1f s",
+                                k, sc.run.lockstep_timeout_s)
+            stats.cycles += 1
+            _apply_commands(world, link)
+            if progress is not None:
+                s = world.lander.state
+                progress({"t_s": s.t_s, "alt_m": world.lander.alt_agl_m, "cycle": int(k),
+                          "propellant_kg": world.lander.propellant_used_kg})
+            if world.lander.state.t_s - t_sim0 > sc.run.max_sim_s:
+                reason = "time limit"
+                break
+            k += 1
+        if stop.flag:
+            reason = "stopped"
+        # Keep routing a moment so the last messages reach the ground station.
+        end = time.monotonic() + opts.linger_s
+        while time.monotonic() < end and not stop.flag:
+            link.pump(0.05)
+            server.poll(0.0)
+        report = world.judge() if world.lander.landed else None
+        if report is not None:
+            link.send_status_text(f"touchdown {report.verdict}: ({report.north_m:.1f}, {report.east_m:.1f}) m")
+            link.pump(0.0)
+        stats.wall_time_s = time.perf_counter() - wall0
+        record = _record(world, report, stats, reason, server, link)
+    finally:
+        server.stop()
+        link.close()
+    if opts.result_path is not None:
+        opts.result_path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = opts.result_path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(record, indent=1))
+        tmp.replace(opts.result_path)
+    return record
+
+
+def _integrate(world: World, link: VehicleLink, server: CameraServer, t_end_s: float, opts: SimOptions,
+               sc: Scenario, stop: _Stop, wall_start: float, t_sim0: float) -> None:
+    """Integrate to `t_end_s`, publishing the state at its rate (and pacing to the wall in real time)."""
+    period = 1.0 / sc.run.state_rate_hz
+    while world.lander.state.t_s < t_end_s - 1e-9 and not stop.flag:
+        t_next = min((math.floor(world.lander.state.t_s / period + 1e-9) + 1) * period, t_end_s)
+        world.advance_to(t_next, _bias(world, link, sc), opts.step_s)
+        if not opts.lockstep:
+            lag = (world.lander.state.t_s - t_sim0) - (time.monotonic() - wall_start)
+            if lag > 0:
+                link.pump(lag)
+            _apply_commands(world, link)
+        if world.lander.state.t_s < t_end_s - 1e-9:
+            link.publish_state(world.vehicle_state(), propellant_fraction=_fuel(world))
+        link.pump(0.0)
+        server.poll(0.0)
+
+
+def _bias(world: World, link: VehicleLink, sc: Scenario) -> tuple[float, float] | None:
+    """The newest bias command, unless it is older than the bias timeout (then none)."""
+    cmd = link.commands.bias_velocity
+    if cmd is None:
+        return None
+    if (world.t_us - cmd.t_us) / _US > sc.run.bias_timeout_s:
+        return None
+    return cmd.vel_ne_mps
+
+
+def _apply_commands(world: World, link: VehicleLink) -> None:
+    g = link.commands.gimbal
+    if g is not None:
+        world.point_gimbal(g.pitch_rad, g.yaw_rad)
+
+
+def _fuel(world: World) -> float:
+    p = world.scenario.lander.propellant_kg
+    return world.lander.state.propellant_kg / p if p > 0 else 0.0
+
+
+def _saving(render: Callable[[ScanRequest], Scan], out: Path) -> Callable[[ScanRequest], Scan]:
+    out.mkdir(parents=True, exist_ok=True)
+
+    def wrapped(request: ScanRequest) -> Scan:
+        scan = render(request)
+        np.savez_compressed(out / f"scan_{scan.frame_counter:04d}.npz", subframes=scan.subframes,
+                            t_exposure_us=scan.t_exposure_us, request_id=request.request_id,
+                            center_tan=np.array(request.center_tan), half_width_tan=request.half_width_tan)
+        return scan
+
+    return wrapped
+
+
+def _record(world: World, report: TouchdownReport | None, stats: SimStats, reason: str,
+            server: CameraServer, link: VehicleLink) -> dict[str, Any]:
+    s = world.lander.state
+    sc = world.scenario
+    return {
+        "scenario": sc.name,
+        "seed": world.seed,
+        "end": reason,
+        "start": world.start.to_mapping(),
+        "start_state": {"t_s": world.trajectory.rows[0][0] if world.trajectory.rows else 0.0,
+                        "north_m": world.trajectory.rows[0][1], "east_m": world.trajectory.rows[0][2],
+                        "alt_m": world.trajectory.rows[0][3]},
+        "verdict": report.verdict if report is not None else "unsafe",
+        "reasons": list(report.reasons) if report is not None else [f"no touchdown ({reason})"],
+        "touchdown": report.summary() if report is not None else None,
+        "propellant_used_kg": world.lander.propellant_used_kg,
+        "cycles": stats.cycles,
+        "missed_cycles": stats.missed_cycles,
+        "sim_time_s": s.touchdown.t_s if s.touchdown is not None else s.t_s,
+        "wall_time_s": stats.wall_time_s,
+        "setup_s": world.setup_s,
+        "frames_served": server.frames_served,
+        "bad_requests": server.bad_requests,
+        "surface": {"preset": sc.surface_preset, "shape": list(world.surface.shape),
+                    "spacing_m": world.surface.spacing_m, "origin_ne_m": list(world.surface.origin_ne_m)},
+        "trajectory": {"columns": list(TrajectoryRecorder.COLUMNS),
+                       "rows": [list(r) for r in world.trajectory.rows]},
+    }
