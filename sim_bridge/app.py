@@ -121,9 +121,11 @@ class World:
         self.seed = int(seed)
         self.rng = streams(self.seed)
         t0 = time.perf_counter()
-        self.surface: Surface = cached_surface(scenario.surface_preset, scenario.surface_params, seed)
-        radiance = cached_radiance(self.surface, scenario.surface_preset, scenario.surface_params, seed,
-                                   scenario.sun.sun())
+        self.surface_seed = scenario.surface_seed if scenario.surface_seed is not None else self.seed
+        self.surface: Surface = cached_surface(scenario.surface_preset, scenario.surface_params,
+                                               self.surface_seed)
+        radiance = cached_radiance(self.surface, scenario.surface_preset, scenario.surface_params,
+                                   self.surface_seed, scenario.sun.sun())
         self.scene = RadianceMap.build(self.surface, radiance)
         self.setup_s = time.perf_counter() - t0
         self.start = draw_start(scenario.initial, self.surface.center_ne_m, self.rng["start"])
@@ -399,7 +401,7 @@ def _record(world: World, report: TouchdownReport | None, stats: SimStats, reaso
         "setup_s": world.setup_s,
         "frames_served": server.frames_served,
         "bad_requests": server.bad_requests,
-        "surface": {"preset": sc.surface_preset, "shape": list(world.surface.shape),
+        "surface": {"preset": sc.surface_preset, "seed": world.surface_seed, "shape": list(world.surface.shape),
                     "spacing_m": world.surface.spacing_m, "origin_ne_m": list(world.surface.origin_ne_m)},
         "trajectory": {"columns": list(TrajectoryRecorder.COLUMNS),
                        "rows": [list(r) for r in world.trajectory.rows]},

@@ -5,7 +5,8 @@ are named by their file stem (`paper-digital`, `paper-lab`, ...); any other
 path is read as a file. Tables (every key optional unless marked):
 
     name, description
-    [surface]    preset (required) and that preset's parameters
+    [surface]    preset (required), seed (the surface's own; default: the run seed)
+                 and that preset's parameters
     [sun]        elevation_deg, azimuth_deg
     [initial]    start: each value a number or a [low, high] uniform range
     [lander]     sim_bridge.lander.LanderParams
@@ -114,6 +115,8 @@ class Scenario:
     source: str
     surface_preset: str
     surface_params: Any
+    surface_seed: int | None
+    """The surface's own seed; None: the run seed draws the surface too."""
     sun: SunParams
     initial: InitialRanges
     lander: LanderParams
@@ -131,7 +134,9 @@ class Scenario:
             "name": self.name,
             "description": self.description,
             "source": self.source,
-            "surface": {"preset": self.surface_preset, **to_mapping(self.surface_params)},
+            "surface": {"preset": self.surface_preset,
+                        **({"seed": self.surface_seed} if self.surface_seed is not None else {}),
+                        **to_mapping(self.surface_params)},
             "sun": to_mapping(self.sun),
             "initial": to_mapping(self.initial),
             "lander": to_mapping(self.lander),
@@ -182,6 +187,15 @@ def scenario_from_mapping(data: Mapping[str, Any], source: str) -> Scenario:
                             f"(known: {', '.join(sorted(_KNOWN))})")
     surface = dict(data.get("surface", {}))
     preset = surface.pop("preset", None)
+    surface_seed = surface.pop("seed", None)
+    if surface_seed is not None:
+        try:
+            surface_seed = int(surface_seed)
+        except (TypeError, ValueError):
+            raise ScenarioError(f"{source}: surface.seed: expected a non-negative integer, "
+                                f"got {surface_seed!r}") from None
+        if surface_seed < 0:
+            raise ScenarioError(f"{source}: surface.seed: expected a non-negative integer, got {surface_seed}")
     if preset is None:
         raise ScenarioError(f"{source}: [surface] needs a preset (one of {', '.join(PRESETS)})")
     try:
@@ -207,6 +221,7 @@ def scenario_from_mapping(data: Mapping[str, Any], source: str) -> Scenario:
         source=source,
         surface_preset=str(preset),
         surface_params=surface_params,
+        surface_seed=surface_seed,
         guidance=dict(guidance),
         **tables,
     )

@@ -75,3 +75,13 @@ def test_docs_list_every_key() -> None:
         assert f"[{table}]" in text
         for key, _, _ in describe(cls):
             assert f"`{key}`" in text, f"docs/scenarios.md misses {table}.{key}"
+
+
+def test_surface_seed_is_its_own() -> None:
+    sc = load_scenario("paper-lab")
+    assert sc.surface_seed == 1
+    assert sc.to_mapping()["surface"]["seed"] == 1
+    free = load_scenario("paper-lab", {"surface": {"seed": "7"}})
+    assert free.surface_seed == 7
+    with pytest.raises(ScenarioError, match="surface.seed: expected a non-negative integer"):
+        load_scenario("paper-lab", {"surface": {"seed": "-2"}})
