@@ -124,6 +124,14 @@ class GuidanceParams:
         doc="camera-to-body rotation of a fixed camera (default: boresight along body z, "
             "image up along body x)")
     fallback_zero_bias: bool = param(True, doc="command a zero bias in fallback (false: send nothing)")
+    bias_response_s: float = param(1.5, unit="s", min=0.0, max=60.0,
+                                   doc="vehicle: time constant of the applied bias following the command "
+                                       "(0: the bias follows at once)")
+    bias_max_accel_mps2: float = param(2.0, unit="m/s^2", min=0.01, max=50.0,
+                                       doc="vehicle: fastest change of the applied bias")
+    bias_envelope_per_s: float = param(0.1, unit="1/s", min=0.0, max=10.0,
+                                       doc="vehicle: largest bias accepted per metre above the "
+                                           "constant-velocity altitude (0: no envelope)")
 
     def __post_init__(self) -> None:
         if not self.lock_alt_m < self.activation_alt_m:
@@ -146,6 +154,9 @@ class GuidanceInputs:
     vehicle: VehicleState | None = None
     scan: Scan | None = None
     """The latest scan received (may be one already seen, or answer an older request)."""
+    designated_site_ne_m: tuple[float, float] | None = None
+    """A site designated from outside the camera (an onboard hazard map, a ground station):
+    while given, the step steers to it every cycle, makes no scan-based choice and asks for no scans."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -210,6 +221,9 @@ class GuidanceState:
     plan: BiasPlan | None = None
     plan_start_us: int | None = None
     bias_cmd_ne_mps: tuple[float, float] | None = None
+    bias_est_ne_mps: tuple[float, float] = (0.0, 0.0)
+    """The bias the vehicle is estimated to have applied (its response to the commands), at `bias_est_t_us`."""
+    bias_est_t_us: int | None = None
     """The bias last commanded (what the vehicle is taken to be flying)."""
     gimbal_yaw_deg: float | None = None
     fallback_reason: str | None = None
@@ -570,6 +584,28 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
     return _to_mode(s, Mode.ACQUIRE, cyc, "no site yet")
 
 
+def _designated(s: GuidanceState, cyc: _Cycle, site: tuple[float, float], alt: float,
+                pred: ImpactPrediction, params: GuidanceParams) -> GuidanceState:
+    """Steer to a designated site: a new bias plan from the current PIP every cycle, no scans."""
+    site = (float(site[0]), float(site[1]))
+    if not (math.isfinite(site[0]) and math.isfinite(site[1])):
+        return _fallback(s, cyc, "designated site not finite", params)
+    new = s.site_ne_m != site
+    s = replace(s, site_ne_m=site, site_index=None, outstanding=None, outstanding_t_us=None,
+                outstanding_site_index=None)
+    s = _steer(s, cyc, pred, params)
+    if new:
+        plan = s.plan
+        v0 = plan.v0_ne_mps if plan is not None else (0.0, 0.0)
+        s = replace(s, decisions=s.decisions + 1)
+        cyc.event("decision", f"alt {alt:.0f} m: designated site at N {site[0]:.1f} E {site[1]:.1f}, "
+                              f"bias {math.hypot(*v0):.1f} m/s",
+                  alt_m=alt, index=None, site_n_m=site[0], site_e_m=site[1], designated=True,
+                  pip_n_m=pred.impact_ne_m[0], pip_e_m=pred.impact_ne_m[1], time_to_go_s=pred.time_to_go_s,
+                  bias_n_mps=v0[0], bias_e_mps=v0[1], limited_by=plan.limited_by if plan is not None else None)
+    return _to_mode(s, Mode.TRACK, cyc, "site designated")
+
+
 def _active(s: GuidanceState, cyc: _Cycle, inputs: GuidanceInputs, vehicle: VehicleState,
             params: GuidanceParams) -> GuidanceState:
     """ACQUIRE, TRACK or FALLBACK with a fresh vehicle state above the lock altitude."""
@@ -578,13 +614,15 @@ def _active(s: GuidanceState, cyc: _Cycle, inputs: GuidanceInputs, vehicle: Vehi
     alt = altitude_m(vehicle)
     try:
         pose_now = camera_pose(vehicle, params)
-        vel = bias_free_velocity(vehicle.vel_ned_mps, s.bias_cmd_ne_mps)
+        vel = bias_free_velocity(vehicle.vel_ned_mps, s.bias_est_ne_mps)
         pred = predict_impact(vehicle.pos_ned_m, vel, alt, params.contour, step_s=params.predict_step_s,
                               accel_limits_mps2=(params.thrust_accel_min_mps2, params.thrust_accel_max_mps2))
     except InputError as exc:
         return _fallback(s, cyc, f"no impact prediction: {exc}", params)
     cyc.pip = pred.impact_ne_m
     cyc.t_go = pred.time_to_go_s
+    if inputs.designated_site_ne_m is not None:
+        return _designated(s, cyc, inputs.designated_site_ne_m, alt, pred, params)
 
     scan = inputs.scan
     if scan is not None:
@@ -631,6 +669,48 @@ def _active(s: GuidanceState, cyc: _Cycle, inputs: GuidanceInputs, vehicle: Vehi
     return s
 
 
+def estimate_bias(bias_ne_mps: tuple[float, float], command_ne_mps: tuple[float, float] | None,
+                  dt_s: float, alt_m: float, params: GuidanceParams) -> tuple[float, float]:
+    """The vehicle's applied bias `dt_s` later, holding `command_ne_mps` (None: zero).
+
+    The vehicle's response as the flight software models it: the command is
+    clipped to the altitude envelope, and the applied bias follows it with a
+    first-order lag `bias_response_s`, its rate limited to `bias_max_accel_mps2`.
+    Predicting from the measured velocity minus this estimate (not minus the
+    command) keeps the PIP steady while the vehicle is still building the bias.
+    """
+    cn, ce = command_ne_mps if command_ne_mps is not None else (0.0, 0.0)
+    if params.bias_envelope_per_s > 0.0:
+        lim = params.bias_envelope_per_s * max(alt_m - params.contour.const_velocity_alt_m, 0.0)
+        mag = math.hypot(cn, ce)
+        if mag > lim:
+            k = lim / mag if mag > 0.0 else 0.0
+            cn, ce = cn * k, ce * k
+    bn, be = bias_ne_mps
+    n = max(1, int(math.ceil(dt_s / 0.05)))
+    h = dt_s / n
+    for _ in range(n):
+        if params.bias_response_s > 0.0:
+            rn, re = (cn - bn) / params.bias_response_s, (ce - be) / params.bias_response_s
+        else:
+            rn, re = (cn - bn) / h, (ce - be) / h
+        r = math.hypot(rn, re)
+        if r > params.bias_max_accel_mps2:
+            rn, re = rn * params.bias_max_accel_mps2 / r, re * params.bias_max_accel_mps2 / r
+        bn, be = bn + rn * h, be + re * h
+    return (bn, be)
+
+
+def _track_bias(s: GuidanceState, now_us: int, alt_m: float, params: GuidanceParams) -> GuidanceState:
+    """Move the applied-bias estimate on to `now_us` under the command in force since the last cycle."""
+    if s.bias_est_t_us is None or now_us <= s.bias_est_t_us:
+        return replace(s, bias_est_t_us=now_us if s.bias_est_t_us is None else s.bias_est_t_us)
+    dt = (now_us - s.bias_est_t_us) / _US
+    cmd = s.bias_cmd_ne_mps if params.steer else None
+    est = estimate_bias(s.bias_est_ne_mps, cmd, dt, alt_m, params)
+    return replace(s, bias_est_ne_mps=est, bias_est_t_us=now_us)
+
+
 def step(state: GuidanceState, inputs: GuidanceInputs,
          params: GuidanceParams) -> tuple[GuidanceState, Commands, tuple[Event, ...]]:
     """One guidance cycle at vehicle time `inputs.now_us`: the new state, the commands, the events."""
@@ -643,6 +723,7 @@ def step(state: GuidanceState, inputs: GuidanceInputs,
     if stale is None and vehicle is not None:
         s = replace(s, last_state_t_us=vehicle.t_us)
         alt = altitude_m(vehicle)
+        s = _track_bias(s, inputs.now_us, alt, params)
         if vehicle.landed or (params.landed_alt_m is not None and alt <= params.landed_alt_m):
             s = _to_mode(s, Mode.LANDED, cyc, "touchdown")
             s = replace(s, outstanding=None, outstanding_t_us=None, plan=None, plan_start_us=None,

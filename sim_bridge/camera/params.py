@@ -73,6 +73,9 @@ class CameraParams:
                             doc="added to the pyramid level chosen from the footprint")
     refine_iterations: int = param(2, min=0, max=8,
                                    doc="fixed-point iterations of the ray-height intersection")
+    outside: str = param("mirror", choices=("mirror", "constant"),
+                         doc="beyond the surface grid: the terrain mirrored at the edge (the world goes "
+                             "on), or outside_radiance (a black void is the smoothest site there is)")
     outside_radiance: float = param(0.0, unit="radiance", min=0.0,
                                     doc="what a ray sees off the surface grid or above the horizon")
 

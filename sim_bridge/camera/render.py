@@ -79,7 +79,7 @@ def _sample_level(level: F32, i0: F32, j0: F32, lev: int, border: str, value: fl
         mi += off
         np.multiply(j0, k, out=mj)
         mj += off
-    mode = cv2.BORDER_REPLICATE if border == "replicate" else cv2.BORDER_CONSTANT
+    mode = {"replicate": cv2.BORDER_REPLICATE, "mirror": cv2.BORDER_REFLECT_101}.get(border, cv2.BORDER_CONSTANT)
     res = cv2.remap(level, mj, mi, interpolation=cv2.INTER_LINEAR, dst=out, borderMode=mode,
                     borderValue=value)
     return np.asarray(res, dtype=np.float32)
@@ -221,25 +221,27 @@ def _render(request: ScanRequest, camera_pos_ned_m: Sequence[float], camera_q_wx
     i, j = rays.at_heights(h0, out=(ws.array("i", shape), ws.array("j", shape)))
     lev_h = min(max(int(math.floor(lod_min)), 0), n_top)
     h = ws.array("h", shape)
+    hborder = "mirror" if params.outside == "mirror" else "replicate"
     for _ in range(params.refine_iterations):
-        _sample_level(scene.height_levels[lev_h], i, j, lev_h, "replicate", ws=ws, out=h)
+        _sample_level(scene.height_levels[lev_h], i, j, lev_h, hborder, ws=ws, out=h)
         rays.at_heights(h, out=(i, j), consume=True)
     # Prefiltered radiance from two neighbouring pyramid levels, the upper one at or above every
     # sample's level: exact trilinear where the scan spans at most one level, otherwise the
     # finer-footprint samples are blurred a little more than they need (never aliased).
     bg = params.outside_radiance
+    rborder = "mirror" if params.outside == "mirror" else "constant"
     image = ws.array("image", shape)
     if lod is None:
-        _sample_level(scene.radiance_levels[0], i, j, 0, "constant", bg, out=image)
+        _sample_level(scene.radiance_levels[0], i, j, 0, rborder, bg, out=image)
     elif not params.trilinear:
         lev = min(int(math.ceil(lod_max - 0.5)), n_top)
-        _sample_level(scene.radiance_levels[lev], i, j, lev, "constant", bg, ws=ws, out=image)
+        _sample_level(scene.radiance_levels[lev], i, j, lev, rborder, bg, ws=ws, out=image)
     else:
         hi = min(int(math.ceil(lod_max)), n_top)
         lo = max(hi - 1, 0)
-        _sample_level(scene.radiance_levels[lo], i, j, lo, "constant", bg, ws=ws, out=image)
+        _sample_level(scene.radiance_levels[lo], i, j, lo, rborder, bg, ws=ws, out=image)
         if hi > lo:
-            upper = _sample_level(scene.radiance_levels[hi], i, j, hi, "constant", bg, ws=ws, out=h)
+            upper = _sample_level(scene.radiance_levels[hi], i, j, hi, rborder, bg, ws=ws, out=h)
             upper -= image
             w = ws.array("weight", shape)
             np.subtract(lod, np.float32(lo), out=w)

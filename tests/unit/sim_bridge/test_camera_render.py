@@ -198,7 +198,8 @@ def test_take_scan_fills_the_frame() -> None:
 def test_off_the_surface_is_the_outside_radiance() -> None:
     rad = np.full((200, 200), 0.8, np.float32)
     scene = flat_scene(rad)
-    p = CameraParams(shot_noise="off", electronic_noise_fs=0.0, psf_sigma_samples=0.0, outside_radiance=0.1)
+    p = CameraParams(shot_noise="off", electronic_noise_fs=0.0, psf_sigma_samples=0.0, outside_radiance=0.1,
+                     outside="constant")
     img, info = render_mosaic(ScanRequest(1, (0.0, 0.0), 0.15), (10.0, 0.0, -50.0), NADIR_NORTH_UP_Q, scene,
                               p, rng())
     assert info.outside_fraction == pytest.approx(0.5, abs=0.02)  # the western half is off the grid
@@ -208,3 +209,20 @@ def test_off_the_surface_is_the_outside_radiance() -> None:
     q = camera_attitude((1.0, 0.0, 0.0, 0.0), GimbalState(math.radians(90.0), 0.0), GimbalParams())
     img, _ = render_mosaic(ScanRequest(1, (0.0, -0.3), 0.1), (10.0, 10.0, -50.0), q, scene, p, rng())
     assert img.max() == pytest.approx(0.1, abs=1e-6)
+
+
+def test_off_the_surface_mirrors_the_terrain_by_default() -> None:
+    """The world goes on past the map: a half-bright map seen across its west edge shows its mirror."""
+    rad = np.full((200, 200), 0.8, np.float32)
+    rad[:, :20] = 0.3  # a dark strip along the west edge
+    scene = flat_scene(rad)
+    p = CameraParams(shot_noise="off", electronic_noise_fs=0.0, psf_sigma_samples=0.0)
+    assert p.outside == "mirror"
+    img, info = render_mosaic(ScanRequest(1, (0.0, 0.0), 0.15), (10.0, 0.0, -50.0), NADIR_NORTH_UP_Q, scene,
+                              p, rng())
+    assert info.outside_fraction == pytest.approx(0.5, abs=0.02)
+    # no black void: beyond the edge the dark strip appears again, then the bright ground
+    assert img.min() > 0.25
+    cols = img.mean(axis=0)
+    assert cols[:60].max() == pytest.approx(0.8, abs=0.02)
+    assert (cols[100:200] < 0.5).any()

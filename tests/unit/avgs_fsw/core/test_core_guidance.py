@@ -509,3 +509,33 @@ def test_placement_lead_places_the_scan_for_the_pose_at_exposure() -> None:
     assert centre is not None and centre == pytest.approx(cmd.pip_ne_m, abs=1e-6)
     now_centre = ray_to_ground(camera_pose(veh, params), *req.center_tan, 0.0)
     assert now_centre is not None and abs(now_centre[0] - cmd.pip_ne_m[0]) > 1.0
+
+
+def test_bias_estimate_follows_the_command_with_lag_rate_limit_and_envelope() -> None:
+    from avgs_fsw.core.guidance import estimate_bias
+
+    p = GuidanceParams(bias_response_s=1.5, bias_max_accel_mps2=2.0, bias_envelope_per_s=0.1)
+    # rate limited: 1 s toward 20 m/s moves at most 2 m/s
+    b = estimate_bias((0.0, 0.0), (20.0, 0.0), 1.0, 900.0, p)
+    assert 1.9 < b[0] <= 2.0 + 1e-9 and b[1] == 0.0
+    # lag: a small step decays as exp(-t/tau)
+    b = estimate_bias((0.0, 0.0), (1.0, 0.0), 1.5, 900.0, p)
+    assert b[0] == pytest.approx(1.0 - math.exp(-1.0), abs=0.02)
+    # converges, and the envelope near the ground caps the command (0.1/s x (35 - 15) m = 2 m/s)
+    b = estimate_bias((0.0, 0.0), (10.0, 0.0), 30.0, 35.0, p)
+    assert b[0] == pytest.approx(2.0, abs=1e-3)
+    # no command: the bias decays to zero
+    b = estimate_bias((3.0, -4.0), None, 30.0, 900.0, p)
+    assert math.hypot(*b) < 1e-3
+
+
+def test_pip_is_predicted_with_the_estimated_not_the_commanded_bias() -> None:
+    """Right after a big command the vehicle has hardly any bias yet: the PIP must not jump."""
+    s, _, _ = run(initial_state(), 0.0, vehicle(0.0, 1001.0))
+    s = dataclasses.replace(s, bias_cmd_ne_mps=(20.0, 0.0), bias_est_ne_mps=(0.0, 0.0), bias_est_t_us=0)
+    veh = vehicle(1.0, 999.0, ne=(10.0, 20.0), vel=(15.0, -5.0, 55.0))
+    s2, cmd, _ = run(s, 1.0, veh)
+    assert s2.bias_est_ne_mps[0] == pytest.approx(2.0, abs=0.05)
+    expected = predict_impact(veh.pos_ned_m, (15.0 - s2.bias_est_ne_mps[0], -5.0, 55.0), 999.0, CONTOUR,
+                              step_s=PARAMS.predict_step_s).impact_ne_m
+    assert cmd.pip_ne_m == pytest.approx(expected)
