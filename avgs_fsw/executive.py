@@ -15,7 +15,10 @@ the same code runs against the wall-paced vehicle. A cycle that starts late
 by one period or more is an overrun: reported, counted, never caught up by
 replaying old cycles. If no vehicle message arrives for `link_timeout_s` of
 wall time the executive says so and steps the guidance with no state (it
-falls back: no steering on stale data).
+falls back: no steering on stale data). If the position stops while other
+vehicle messages carry the clock on, the cycle at the boundary still runs, on
+the old state, and the guidance falls back for the same reason. Frames the
+camera driver refuses are counted and reported as `scan_rejected` events.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from dataclasses import replace as dc_replace
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 from avgs_fsw.camera.driver import CameraDriver
 from avgs_fsw.core.guidance import (
@@ -40,6 +43,7 @@ from avgs_fsw.core.guidance import (
     Mode,
     camera_pose,
     initial_state,
+    place_for_exposure,
     step,
 )
 from avgs_fsw.core.scan import Scan, ScanRequest
@@ -73,6 +77,17 @@ class ExecutiveParams:
     exit_when_landed: bool = param(True, doc="stop after the cycle that sees touchdown")
 
 
+class SiteDesignator(Protocol):
+    """Something that designates the landing site from outside the camera (see avgs_fsw.oracle)."""
+
+    def designate(self, pip_ne_m: tuple[float, float] | None, time_to_go_s: float | None,
+                  contour: Any, limits: Any) -> tuple[float, float] | None: ...
+
+
+CycleHook = Callable[[int, int, VehicleState | None, Commands, GuidanceState], None]
+"""Called after each cycle's step: (cycle, t_us, vehicle state, commands, guidance state)."""
+
+
 @dataclass
 class CycleRecord:
     """What one cycle did, for the events log and the statistics."""
@@ -95,6 +110,8 @@ class ExecutiveStats:
     scans: int = 0
     scans_missing: int = 0
     link_losses: int = 0
+    frames_refused: int = 0
+    stale_cycles: int = 0
     latencies_ms: list[float] = field(default_factory=list)
 
 
@@ -103,8 +120,13 @@ class Executive:
 
     def __init__(self, link: FswLink, camera: CameraDriver, guidance: GuidanceParams,
                  params: ExecutiveParams | None = None, events: IO[str] | None = None,
-                 wall_clock: Callable[[], float] = time.monotonic) -> None:
+                 wall_clock: Callable[[], float] = time.monotonic,
+                 designator: SiteDesignator | None = None, on_cycle: CycleHook | None = None) -> None:
         self.link = link
+        self.designator = designator
+        self.on_cycle = on_cycle
+        self._last_pip: tuple[float, float] | None = None
+        self._last_t_go_s: float | None = None
         self.camera = camera
         self.guidance = guidance
         self.params = params or ExecutiveParams()
@@ -119,6 +141,7 @@ class Executive:
         self._rx_seen = 0
         self._link_lost = False
         self._stop = False
+        self._refused_seen = _refused_frames(camera)
 
     # -- the loop ---------------------------------------------------------------
 
@@ -169,8 +192,24 @@ class Executive:
             boundary = self._next_us + behind * self._cycle_us
             self._cycle(boundary, int(behind))
             self._next_us = boundary + self._cycle_us
+        elif (stale := self._stale_boundary(t_us)) is not None:
+            # The position stopped while the vehicle's clock runs on: the cycle still runs, on the old
+            # state, so that the guidance falls back (no steering on stale data) and says so.
+            self.stats.stale_cycles += 1
+            self._cycle(stale, int((stale - self._next_us) // self._cycle_us))
+            self._next_us = stale + self._cycle_us
         elif not self._link_lost and now_s - self._last_rx_s > self.params.link_timeout_s:
             self._lose_link(now_s - self._last_rx_s)
+
+    def _stale_boundary(self, state_t_us: int) -> int | None:
+        """The newest boundary the vehicle's clock has passed, if the state there is older than the timeout."""
+        vt = self.link.vehicle_time_us
+        if vt is None or self._next_us is None:
+            return None
+        boundary = vt // self._cycle_us * self._cycle_us
+        if boundary < self._next_us or boundary - state_t_us <= self.guidance.state_timeout_s * _US:
+            return None
+        return int(boundary)
 
     # -- one cycle --------------------------------------------------------------
 
@@ -184,17 +223,32 @@ class Executive:
         scan: Scan | None = None
         t_scan: float | None = None
         if self._outstanding is not None:
+            # Place the scan again for the pose the camera has at this instant (its exposure).
+            self.state, request, placed = place_for_exposure(self.state, self.link.latest_state(), t_us,
+                                                             self.guidance)
+            for ev in placed:
+                self._say(ev)
+            self._outstanding = request
+        if self._outstanding is not None:
             scan = self.camera.scan(self._outstanding, self.params.scan_timeout_s)
             t_scan = time.perf_counter()
             if scan is None:
                 self.stats.scans_missing += 1
             else:
                 self.stats.scans += 1
+            self._note_refusals(t_us, self._outstanding)
         t0 = time.perf_counter()
         vehicle = self.link.latest_state()
         if scan is not None and vehicle is not None:
             scan = pose_at_exposure(scan, vehicle, self.guidance)
-        self.state, cmds, events = step(self.state, GuidanceInputs(t_us, vehicle, scan), self.guidance)
+        designated = None
+        if self.designator is not None:
+            designated = self.designator.designate(self._last_pip, self._last_t_go_s, self.guidance.contour,
+                                                   self.guidance.steering)
+        self.state, cmds, events = step(self.state, GuidanceInputs(t_us, vehicle, scan, designated),
+                                        self.guidance)
+        if cmds.pip_ne_m is not None:
+            self._last_pip, self._last_t_go_s = cmds.pip_ne_m, cmds.time_to_go_s
         step_ms = (time.perf_counter() - t0) * 1e3
         self._outstanding = cmds.scan_request
         self._send(k, t_us, cmds)
@@ -208,6 +262,8 @@ class Executive:
         rec = CycleRecord(int(k), int(t_us), self.state.mode.name.lower(), overrun_cycles,
                           int(scan.frame_counter) if scan is not None else None, step_ms, latency_ms)
         self._write({"kind": "cycle", **asdict(rec), "commands": _commands_json(cmds)})
+        if self.on_cycle is not None:
+            self.on_cycle(int(k), int(t_us), vehicle, cmds, self.state)
 
     def _send(self, k: int, t_us: int, cmds: Commands) -> None:
         if cmds.bias_vel_ne_mps is not None:
@@ -224,6 +280,18 @@ class Executive:
             grid = (len(cmds.foms), len(cmds.foms[0]) if cmds.foms else 0)
             self.link.send_scores(Scores(t_us=t_us, cycle=int(k), grid=grid, fom=flat,
                                          choice=cmds.chosen_index))
+
+    def _note_refusals(self, t_us: int, request: ScanRequest) -> None:
+        """Count and report the frames the camera driver refused (bad version, size, ...) for `request`."""
+        refused = _refused_frames(self.camera)
+        new, self._refused_seen = refused - self._refused_seen, refused
+        if new <= 0:
+            return
+        self.stats.frames_refused += new
+        why = getattr(getattr(self.camera, "counters", None), "last_rejection", None) or "no reason given"
+        self._say(Event(t_us, "scan_rejected", f"camera refused {new} frame(s) for request "
+                                               f"{request.request_id}: {why}",
+                        {"request_id": request.request_id, "frames": new, "by": "camera"}))
 
     def _lose_link(self, silent_s: float) -> None:
         self._link_lost = True
@@ -261,6 +329,7 @@ class Executive:
             "cycles": self.stats.cycles, "overruns": self.stats.overruns,
             "missed_cycles": self.stats.missed_cycles, "scans": self.stats.scans,
             "scans_missing": self.stats.scans_missing, "link_losses": self.stats.link_losses,
+            "frames_refused": self.stats.frames_refused, "stale_cycles": self.stats.stale_cycles,
             "mode": s.mode.name.lower(), "decisions": s.decisions, "scans_rejected": s.scans_rejected,
             "fallbacks": s.fallbacks,
         }
@@ -283,6 +352,11 @@ def pose_at_exposure(scan: Scan, vehicle: VehicleState, guidance: GuidanceParams
     p, v = pose.pos_ned_m, vehicle.vel_ned_mps
     return dc_replace(scan, camera_pos_ned_m=(p[0] + v[0] * dt, p[1] + v[1] * dt, p[2] + v[2] * dt),
                       camera_q_wxyz=pose.q_wxyz)
+
+
+def _refused_frames(camera: Any) -> int:
+    """How many frames a driver has refused so far (its DriverCounters), 0 if it does not count."""
+    return int(getattr(getattr(camera, "counters", None), "rejected_frames", 0) or 0)
 
 
 def _jsonable(v: Any) -> Any:

@@ -215,6 +215,12 @@ class GuidanceState:
     outstanding_state_t_us: int | None = None
     outstanding_site_index: tuple[int, int] | None = None
     """Where the current site lies in the outstanding scan (for hysteresis), if it does."""
+    outstanding_target_ne_m: tuple[float, float] | None = None
+    """What the outstanding scan is placed on: this ground point ..."""
+    outstanding_anchor_index: tuple[int, int] | None = None
+    """... under this subframe (None: the scan's centre), ..."""
+    outstanding_site_known: bool = False
+    """... and whether that point is the current site (so `place_for_exposure` can redo it)."""
     next_request_id: int = 1
     site_index: tuple[int, int] | None = None
     site_ne_m: tuple[float, float] | None = None
@@ -390,7 +396,8 @@ def _clamp_to_tfv(req: ScanRequest, params: GuidanceParams) -> ScanRequest:
 
 def _place_request(s: GuidanceState, cyc: _Cycle, vehicle: VehicleState, pose: CameraPose,
                    ground_z: float, target: tuple[float, float], anchor_index: tuple[int, int] | None,
-                   site_known: bool, params: GuidanceParams) -> GuidanceState:
+                   site_known: bool, params: GuidanceParams, *, reuse_id: int | None = None,
+                   lead_s: float | None = None) -> GuidanceState:
     """Place the next scan and record it as outstanding.
 
     Tries, in order: the anchoring rule (subframe `anchor_index` on `target`), then a
@@ -399,8 +406,9 @@ def _place_request(s: GuidanceState, cyc: _Cycle, vehicle: VehicleState, pose: C
     With `point_gimbal`, the camera is first pointed at the scan's ground centre.
     """
     half = half_width_tan_for(params.sfv_full_deg)
-    rid = s.next_request_id
-    lead_s = params.placement_lead_s
+    rid = s.next_request_id if reuse_id is None else reuse_id
+    if lead_s is None:
+        lead_s = params.placement_lead_s
     if lead_s > 0.0:
         # The scan is exposed `lead_s` later (at the next cycle): place it for the pose then.
         v = vehicle.vel_ned_mps
@@ -454,9 +462,41 @@ def _place_request(s: GuidanceState, cyc: _Cycle, vehicle: VehicleState, pose: C
         s, outstanding=req, outstanding_t_us=cyc.now_us, outstanding_pose=use_pose,
         outstanding_vel_ned_mps=vehicle.vel_ned_mps,
         outstanding_state_t_us=vehicle.t_us + int(round(lead_s * _US)),
-        outstanding_site_index=site_idx, next_request_id=rid + 1,
-        scans_requested=s.scans_requested + 1, gimbal_yaw_deg=gimbal_yaw,
+        outstanding_site_index=site_idx,
+        next_request_id=rid + 1 if reuse_id is None else s.next_request_id,
+        scans_requested=s.scans_requested + (1 if reuse_id is None else 0), gimbal_yaw_deg=gimbal_yaw,
+        outstanding_target_ne_m=target, outstanding_anchor_index=anchor_index,
+        outstanding_site_known=site_known,
     )
+
+
+def place_for_exposure(state: GuidanceState, vehicle: VehicleState | None, now_us: int,
+                       params: GuidanceParams) -> tuple[GuidanceState, ScanRequest | None, tuple[Event, ...]]:
+    """The outstanding request placed again for the pose the camera has now, just before exposure.
+
+    A scan is placed in one cycle and exposed at the start of the next; in
+    between the vehicle moves and, while steering, tilts by up to tens of
+    degrees, which would throw an electronically placed scan hundreds of
+    metres off its anchor. Calling this right before the exposure, with the
+    vehicle state of that instant, keeps the anchoring rule exact. The request
+    keeps its id (the scan still answers it) and its time (for the timeout).
+    With no fresh state, no outstanding request, or a gimbal to point, the
+    request is returned unchanged.
+    """
+    out = state.outstanding
+    if (out is None or vehicle is None or params.point_gimbal or state.outstanding_target_ne_m is None
+            or _stale_reason(vehicle, now_us, params) is not None):
+        return state, out, ()
+    cyc = _Cycle(now_us)
+    pose = camera_pose(vehicle, params)
+    s = _place_request(state, cyc, vehicle, pose, ground_z_ned_m(vehicle), state.outstanding_target_ne_m,
+                       state.outstanding_anchor_index, state.outstanding_site_known, params,
+                       reuse_id=out.request_id, lead_s=0.0)
+    if s.outstanding is None:  # cannot be placed from here: keep the one placed last cycle
+        return state, out, tuple(cyc.events)
+    s = replace(s, outstanding_t_us=state.outstanding_t_us,
+                outstanding=replace(s.outstanding, t_request_us=out.t_request_us))
+    return s, s.outstanding, tuple(cyc.events)
 
 
 def _request_default(s: GuidanceState, cyc: _Cycle, vehicle: VehicleState, pose: CameraPose,

@@ -539,3 +539,34 @@ def test_pip_is_predicted_with_the_estimated_not_the_commanded_bias() -> None:
     expected = predict_impact(veh.pos_ned_m, (15.0 - s2.bias_est_ne_mps[0], -5.0, 55.0), 999.0, CONTOUR,
                               step_s=PARAMS.predict_step_s).impact_ne_m
     assert cmd.pip_ne_m == pytest.approx(expected)
+
+
+def test_place_for_exposure_keeps_the_anchor_under_a_tilted_moved_camera() -> None:
+    """Between placement and exposure the vehicle moves and tilts: the scan is placed again for it."""
+    from avgs_fsw.core.guidance import place_for_exposure
+    from avgs_fsw.core.rotation import quat_from_euler
+
+    s, cmd0 = acquired()
+    req = cmd0.scan_request
+    assert req is not None
+    pose = CameraPose((0.0, 0.0, -600.0), NADIR_NORTH_UP_Q)
+    s, cmd, _ = run(s, 1.0, vehicle(1.0, 550.0), scan_for(req, 1, 0.05, smooth=(0, 2), pose=pose))
+    site = cmd.landing_target_ne_m
+    nxt = cmd.scan_request
+    assert site is not None and nxt is not None and s.outstanding_anchor_index == (0, 2)
+    # one second later: moved 12 m north and 40 m down, body pitched 15 deg and rolled 5 deg
+    tilt = quat_from_euler(math.radians(5.0), math.radians(15.0), 0.0)
+    later = vehicle(2.0, 510.0, ne=(12.0, 0.0), gimbal=None, att=tilt)
+    s2, again, events = place_for_exposure(s, later, 2 * S, PARAMS)
+    assert again is not None and again.request_id == nxt.request_id and again.t_request_us == nxt.t_request_us
+    uv = subframe_centers_tan(again)[0, 2]
+    got = ray_to_ground(camera_pose(later, PARAMS), float(uv[0]), float(uv[1]), 0.0)
+    assert got == pytest.approx(tuple(site), abs=1e-6)
+    # the old placement, seen from the new pose, misses the site by tens of metres
+    uv_old = subframe_centers_tan(nxt)[0, 2]
+    old = ray_to_ground(camera_pose(later, PARAMS), float(uv_old[0]), float(uv_old[1]), 0.0)
+    assert old is not None and math.dist(old, site) > 50.0
+    assert s2.scans_requested == s.scans_requested and s2.next_request_id == s.next_request_id
+    # a stale state changes nothing
+    s3, same, _ = place_for_exposure(s, vehicle(0.5, 510.0), 2 * S, PARAMS)
+    assert same == nxt and s3 == s
