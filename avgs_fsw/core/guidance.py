@@ -124,6 +124,9 @@ class GuidanceParams:
         doc="camera-to-body rotation of a fixed camera (default: boresight along body z, "
             "image up along body x)")
     fallback_zero_bias: bool = param(True, doc="command a zero bias in fallback (false: send nothing)")
+    response_aware_steering: bool = param(True, doc="size each bias plan for the displacement the vehicle "
+                                                   "will achieve (its lag, rate limit and envelope, from the "
+                                                   "bias already applied), not for the ideal v0 T / 2")
     bias_response_s: float = param(1.5, unit="s", min=0.0, max=60.0,
                                    doc="vehicle: time constant of the applied bias following the command "
                                        "(0: the bias follows at once)")
@@ -561,14 +564,103 @@ def _exposure_pose(scan: Scan, s: GuidanceState) -> CameraPose:
     return CameraPose(pos, pose.q_wxyz)
 
 
+def achieved_displacement(bias0_ne_mps: tuple[float, float], v0_ne_mps: tuple[float, float],
+                          duration_s: float, pred: ImpactPrediction, params: GuidanceParams,
+                          step_s: float = 0.25) -> tuple[float, float]:
+    """The displacement of the touchdown point the vehicle will fly for a linear-decay plan.
+
+    The command v0 (1 - t/T) is followed by the modelled vehicle (`estimate_bias`:
+    lag, rate limit, the altitude envelope along the predicted descent) from the
+    bias it has applied now, until the constant-velocity phase, where the
+    vehicle drops any bias. The integral of the applied bias is the displacement.
+    """
+    t_end = pred.time_to_cv_s
+    if t_end <= 0.0:
+        return (0.0, 0.0)
+    n = max(1, int(math.ceil(t_end / step_s)))
+    h = t_end / n
+    mids = (np.arange(n) + 0.5) * h
+    path = pred.path
+    if len(path) > 1:
+        alts = np.interp(mids, [p[0] for p in path], [p[3] for p in path])
+    else:
+        alts = np.full(n, params.contour.const_velocity_alt_m)
+    env = params.bias_envelope_per_s * np.maximum(alts - params.contour.const_velocity_alt_m, 0.0)
+    decay = np.maximum(1.0 - mids / duration_s, 0.0) if duration_s > 0.0 else np.zeros(n)
+    tau = params.bias_response_s
+    amax = params.bias_max_accel_mps2
+    v0n, v0e = v0_ne_mps
+    v0 = math.hypot(v0n, v0e)
+    bn, be = bias0_ne_mps
+    dn = de = 0.0
+    for k in range(n):  # the same response as estimate_bias, one step of h
+        f = float(decay[k])
+        cn, ce = v0n * f, v0e * f
+        if params.bias_envelope_per_s > 0.0 and v0 * f > env[k]:
+            scale = float(env[k]) / (v0 * f)
+            cn, ce = cn * scale, ce * scale
+        rn, re = ((cn - bn) / tau, (ce - be) / tau) if tau > 0.0 else ((cn - bn) / h, (ce - be) / h)
+        r = math.hypot(rn, re)
+        if r > amax:
+            rn, re = rn * amax / r, re * amax / r
+        n1, e1 = bn + rn * h, be + re * h
+        dn += 0.5 * (bn + n1) * h
+        de += 0.5 * (be + e1) * h
+        bn, be = n1, e1
+    return (dn, de)
+
+
+def _size_plan(s: GuidanceState, disp: tuple[float, float], pred: ImpactPrediction,
+               params: GuidanceParams) -> tuple[BiasPlan, tuple[float, float]]:
+    """A plan whose *achieved* displacement (vehicle response included) is `disp`, and that displacement.
+
+    The achieved displacement is affine in v0 along a direction as long as no
+    limit bites, so two secant steps on the amplitude find it; the result is
+    then bounded by the steering limits like any plan.
+    """
+    t_go = pred.time_to_cv_s
+    b0 = s.bias_est_ne_mps
+    free = achieved_displacement(b0, (0.0, 0.0), t_go, pred, params)
+    want = (disp[0] - free[0], disp[1] - free[1])
+    dist = math.hypot(*want)
+    ideal = plan_bias(want, t_go, params.steering)
+    if dist < 1e-6 or ideal.duration_s <= 0.0:
+        return ideal, (free[0] + ideal.achievable_ne_m[0], free[1] + ideal.achievable_ne_m[1])
+    u = (want[0] / dist, want[1] / dist)
+    amp = math.hypot(*ideal.v0_ne_mps) or 2.0 * dist / max(t_go, 1e-6)
+    cap = min(params.steering.max_bias_speed_mps, params.steering.max_bias_accel_mps2 * ideal.duration_s)
+    # Secant iteration on the amplitude (the rate limit makes the response a little nonlinear).
+    a_prev, f_prev = 0.0, 0.0
+    for _ in range(5):
+        got = achieved_displacement(b0, (u[0] * amp, u[1] * amp), ideal.duration_s, pred, params)
+        along = (got[0] - free[0]) * u[0] + (got[1] - free[1]) * u[1]
+        if abs(along - dist) <= 1e-3 * dist or along <= 1e-9 or amp == a_prev:
+            break
+        slope = (along - f_prev) / (amp - a_prev)
+        a_prev, f_prev = amp, along
+        if slope <= 1e-9:
+            break
+        amp = min(max(amp + (dist - along) / slope, 0.0), cap)
+    v0 = (u[0] * amp, u[1] * amp)
+    got = achieved_displacement(b0, v0, ideal.duration_s, pred, params)
+    short = math.hypot(disp[0] - got[0], disp[1] - got[1]) > 0.01 * max(math.hypot(*disp), 1.0)
+    limited_by = ("speed" if params.steering.max_bias_speed_mps <= params.steering.max_bias_accel_mps2
+                  * ideal.duration_s else "accel") if short else None
+    return BiasPlan(v0, ideal.duration_s, disp, got, limited_by), got
+
+
 def _steer(s: GuidanceState, cyc: _Cycle, pred: ImpactPrediction, params: GuidanceParams) -> GuidanceState:
     """Plan the bias from now toward the current site and command its first value."""
     if s.site_ne_m is None:
         return s
     disp = (s.site_ne_m[0] - pred.impact_ne_m[0], s.site_ne_m[1] - pred.impact_ne_m[1])
-    plan = plan_bias(disp, pred.time_to_cv_s, params.steering)
-    rem = remaining_displacement(plan, 0.0)
-    cyc.predicted = (pred.impact_ne_m[0] + rem[0], pred.impact_ne_m[1] + rem[1])
+    if params.response_aware_steering:
+        plan, got = _size_plan(s, disp, pred, params)
+        cyc.predicted = (pred.impact_ne_m[0] + got[0], pred.impact_ne_m[1] + got[1])
+    else:
+        plan = plan_bias(disp, pred.time_to_cv_s, params.steering)
+        rem = remaining_displacement(plan, 0.0)
+        cyc.predicted = (pred.impact_ne_m[0] + rem[0], pred.impact_ne_m[1] + rem[1])
     if not params.steer:
         return replace(s, plan=plan, plan_start_us=cyc.now_us)
     cyc.bias = plan.v0_ne_mps
@@ -656,7 +748,8 @@ def _active(s: GuidanceState, cyc: _Cycle, inputs: GuidanceInputs, vehicle: Vehi
         pose_now = camera_pose(vehicle, params)
         vel = bias_free_velocity(vehicle.vel_ned_mps, s.bias_est_ne_mps)
         pred = predict_impact(vehicle.pos_ned_m, vel, alt, params.contour, step_s=params.predict_step_s,
-                              accel_limits_mps2=(params.thrust_accel_min_mps2, params.thrust_accel_max_mps2))
+                              accel_limits_mps2=(params.thrust_accel_min_mps2, params.thrust_accel_max_mps2),
+                              keep_path=params.response_aware_steering, path_spacing_s=1.0)
     except InputError as exc:
         return _fallback(s, cyc, f"no impact prediction: {exc}", params)
     cyc.pip = pred.impact_ne_m

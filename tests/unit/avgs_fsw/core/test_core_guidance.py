@@ -45,7 +45,7 @@ from avgs_fsw.params import from_mapping, with_overrides
 
 S = 1_000_000
 CONTOUR = DescentContour()
-PARAMS = GuidanceParams(placement_lead_s=0.0)
+PARAMS = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False)
 
 
 def vehicle(t_s: float, alt_m: float, *, ne: tuple[float, float] = (0.0, 0.0),
@@ -180,7 +180,7 @@ def test_acquire_to_track_chooses_the_smooth_subframe_and_steers_toward_it() -> 
 
 
 def test_lab_figure_of_merit_and_min_rule() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, fom="lab", rule="min")
+    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="lab", rule="min")
     s, cmd = tracking(params, smooth=(2, 0))
     assert cmd.chosen_index == (2, 0)
     assert cmd.bias_vel_ne_mps is not None
@@ -192,7 +192,7 @@ def test_row_column_rule_passes_over_a_smooth_cell_in_rough_surroundings() -> No
     rough = {(0, 0): 0.0, (0, 1): 1.0, (0, 2): 0.4, (1, 0): 1.0, (1, 1): 1.0, (1, 2): 0.4,
              (2, 0): 0.4, (2, 1): 0.4, (2, 2): 0.4}
     for rule, want in (("row-column", (2, 2)), ("min", (0, 0))):
-        params = GuidanceParams(placement_lead_s=0.0, rule=rule)
+        params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, rule=rule)
         s, cmd = acquired(params=params)
         assert cmd.scan_request is not None
         scan = scan_for(cmd.scan_request, 1, 0.05, fom=rough,
@@ -243,7 +243,7 @@ def test_hysteresis_keeps_the_current_site() -> None:
     # After choosing (0, 2), the next scan has the current site in its (0, 2) subframe.
     # Subframe (1, 1) is a little smoother: margin 0 moves there, margin 0.5 stays.
     for margin, want in ((0.0, (1, 1)), (0.5, (0, 2))):
-        params = GuidanceParams(placement_lead_s=0.0, rule="min", hysteresis_margin=margin)
+        params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, rule="min", hysteresis_margin=margin)
         s, cmd1 = tracking(params)
         assert cmd1.scan_request is not None
         scan = scan_for(cmd1.scan_request, 2, 1.05, fom={(0, 2): 0.5, (1, 1): 0.4}, seed=5,
@@ -253,7 +253,7 @@ def test_hysteresis_keeps_the_current_site() -> None:
 
 
 def test_unguided_observes_but_never_steers() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, steer=False)
+    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, steer=False)
     s, cmd = tracking(params)
     assert cmd.chosen_index == (0, 2) and cmd.foms is not None
     assert cmd.bias_vel_ne_mps is None and cmd.landing_target_ne_m is None
@@ -304,7 +304,7 @@ def test_stale_vehicle_state_never_steers() -> None:
 
 
 def test_fallback_can_send_nothing_instead_of_zero() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, fallback_zero_bias=False)
+    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fallback_zero_bias=False)
     s, _ = tracking(params)
     s, cmd, _ = run(s, 2.0, None, params=params)
     assert s.mode is Mode.FALLBACK and cmd.bias_vel_ne_mps is None
@@ -425,7 +425,7 @@ def test_landed() -> None:
 
 
 def test_landed_by_altitude_when_configured() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, landed_alt_m=0.2)
+    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, landed_alt_m=0.2)
     s, _, _ = run(initial_state(), 0.0, vehicle(0.0, 5.0), params=params)
     s, _, _ = run(s, 1.0, vehicle(1.0, 0.1), params=params)
     assert s.mode is Mode.LANDED
@@ -461,7 +461,7 @@ def test_pointing() -> None:
 
 
 def test_point_gimbal_mode_commands_the_gimbal_at_the_next_scan() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, point_gimbal=True)
+    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, point_gimbal=True)
     veh = vehicle(0.0, 600.0, vel=(20.0, 10.0, 55.0))
     s, cmd, _ = run(initial_state(), 0.0, veh, params=params)
     assert cmd.gimbal_pitch_yaw_deg is not None and cmd.scan_request is not None
@@ -476,7 +476,7 @@ def test_point_gimbal_mode_commands_the_gimbal_at_the_next_scan() -> None:
 
 def test_params_are_checked() -> None:
     with pytest.raises(ParamError, match="lock_alt_m"):
-        GuidanceParams(placement_lead_s=0.0, lock_alt_m=2000.0)
+        GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, lock_alt_m=2000.0)
     with pytest.raises(ParamError, match="fom"):
         from_mapping(GuidanceParams, {"fom": "fancy"})
     p = with_overrides(PARAMS, ["rule=min", "steering.max_bias_speed_mps=5", "steer=false"])
@@ -497,7 +497,7 @@ def test_step_is_deterministic() -> None:
 
 def test_placement_lead_places_the_scan_for_the_pose_at_exposure() -> None:
     """With a lead, the first scan is centred on the PIP as seen from where the camera will be."""
-    params = GuidanceParams(placement_lead_s=1.0)
+    params = GuidanceParams(placement_lead_s=1.0, response_aware_steering=False)
     s, _, _ = run(initial_state(), 0.0, vehicle(0.0, 1001.0), None, params)
     veh = vehicle(1.0, 999.0, ne=(10.0, 20.0), vel=(15.0, -5.0, 55.0))
     s, cmd, _ = run(s, 1.0, veh, None, params)
@@ -570,3 +570,29 @@ def test_place_for_exposure_keeps_the_anchor_under_a_tilted_moved_camera() -> No
     # a stale state changes nothing
     s3, same, _ = place_for_exposure(s, vehicle(0.5, 510.0), 2 * S, PARAMS)
     assert same == nxt and s3 == s
+
+
+def test_response_aware_plan_achieves_the_displacement_through_the_vehicle_lag() -> None:
+    """Sized for the modelled vehicle, the plan's flown displacement is the one asked for."""
+    from avgs_fsw.core.guidance import achieved_displacement
+
+    params = GuidanceParams(placement_lead_s=0.0)
+    assert params.response_aware_steering
+    s, cmd0 = acquired(params=params)
+    req = cmd0.scan_request
+    assert req is not None
+    pose = CameraPose((0.0, 0.0, -600.0), NADIR_NORTH_UP_Q)
+    veh = vehicle(1.0, 550.0)
+    s, cmd, _ = run(s, 1.0, veh, scan_for(req, 1, 0.05, smooth=(0, 2), pose=pose), params)
+    assert cmd.chosen_index == (0, 2) and s.plan is not None and cmd.bias_vel_ne_mps is not None
+    pred = predict_impact(veh.pos_ned_m, veh.vel_ned_mps, 550.0, CONTOUR, step_s=params.predict_step_s,
+                          keep_path=True)
+    site = cmd.landing_target_ne_m
+    assert site is not None
+    want = (site[0] - pred.impact_ne_m[0], site[1] - pred.impact_ne_m[1])
+    got = achieved_displacement((0.0, 0.0), s.plan.v0_ne_mps, s.plan.duration_s, pred, params)
+    assert got == pytest.approx(want, rel=0.01)
+    assert cmd.predicted_impact_ne_m == pytest.approx(site, abs=0.02 * math.hypot(*want))
+    # the lag and the rate limit cost displacement: the command is larger than the ideal 2 D / T
+    ideal = 2.0 * math.hypot(*want) / pred.time_to_cv_s
+    assert math.hypot(*cmd.bias_vel_ne_mps) > 1.05 * ideal
