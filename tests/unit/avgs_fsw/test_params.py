@@ -5,7 +5,14 @@ from dataclasses import dataclass
 import pytest
 
 from avgs_fsw.errors import ParamError
-from avgs_fsw.params import describe, from_mapping, param, parse_overrides, to_mapping, with_overrides
+from avgs_fsw.params import (
+    describe,
+    from_mapping,
+    param,
+    parse_overrides,
+    to_mapping,
+    with_overrides,
+)
 
 
 @dataclass(frozen=True, slots=True)
