@@ -43,7 +43,7 @@ MODES: dict[str, dict[str, Any]] = {
     "unguided": {"steer": False},
     "guided-digital": {"fom": "digital", "rule": "row-column", "hysteresis_margin": 0.0},
     "guided-lab": {"fom": "lab", "rule": "min", "hysteresis_margin": 0.0},
-    "guided": {"fom": "digital", "rule": "row-column", "hysteresis_margin": 0.1},
+    "guided": {"fom": "digital", "rule": "row-column", "hysteresis_margin": 0.1, "reachability": True},
 }
 
 

@@ -38,6 +38,7 @@ from avgs_fsw.core.geometry import (
     anchored_request,
     centered_request,
     footprint_centers,
+    footprints,
     ground_to_tan,
     half_width_tan_for,
     ray_to_ground,
@@ -124,9 +125,24 @@ class GuidanceParams:
         doc="camera-to-body rotation of a fixed camera (default: boresight along body z, "
             "image up along body x)")
     fallback_zero_bias: bool = param(True, doc="command a zero bias in fallback (false: send nothing)")
+    fom_normalize: str = param("none", choices=("none", "mean"),
+                               doc="divide the digital figure of merit by the subframe's mean level "
+                                   "(mean: contrast as AC/DC, so a dark, shadowed subframe does not pass "
+                                   "for a smooth one)")
+    site_bound: str = param("none", choices=("none", "first-scan"),
+                            doc="first-scan: sites only inside the ground the first decision's scan covered "
+                                "(the paper's laboratory runs)")
+    hold_alt_m: float = param(0.0, unit="m", min=0.0, max=10000.0,
+                              doc="below this altitude the site chosen is kept (scans still scored); "
+                                  "0: choose down to the lock altitude")
     response_aware_steering: bool = param(True, doc="size each bias plan for the displacement the vehicle "
                                                    "will achieve (its lag, rate limit and envelope, from the "
                                                    "bias already applied), not for the ideal v0 T / 2")
+    reachability: bool = param(False, doc="choose only among subframes the vehicle can still reach "
+                                          "(an improvement on the paper's rules)")
+    reach_tolerance: float = param(0.25, unit="subframe", min=0.0, max=5.0,
+                                   doc="how far short of a subframe centre still counts as reaching it, "
+                                       "as a fraction of the distance between centres")
     bias_response_s: float = param(1.5, unit="s", min=0.0, max=60.0,
                                    doc="vehicle: time constant of the applied bias following the command "
                                        "(0: the bias follows at once)")
@@ -235,6 +251,8 @@ class GuidanceState:
     bias_est_t_us: int | None = None
     """The bias last commanded (what the vehicle is taken to be flying)."""
     gimbal_yaw_deg: float | None = None
+    site_bound_ne_m: tuple[float, float, float, float] | None = None
+    """(north min, north max, east min, east max) sites must lie in (site_bound first-scan)."""
     fallback_reason: str | None = None
     cycles: int = 0
     decisions: int = 0
@@ -543,6 +561,10 @@ def _score(scan: Scan, params: GuidanceParams) -> npt.NDArray[np.float64]:
         fom = lab_ratings(values, params.lab)
     else:
         fom = digital_foms(values, normalized=params.normalized_fom)
+        if params.fom_normalize == "mean":
+            mean = np.abs(values.mean(axis=(2, 3)))
+            floor = 1e-3 * max(float(mean.max()), 1e-12)
+            fom = fom / np.maximum(mean, floor)
     if np.any(np.isnan(fom)) or not np.any(np.isfinite(fom)):
         raise InputError("no subframe could be scored")
     return np.asarray(fom, dtype=np.float64)
@@ -649,6 +671,76 @@ def _size_plan(s: GuidanceState, disp: tuple[float, float], pred: ImpactPredicti
     return BiasPlan(v0, ideal.duration_s, disp, got, limited_by), got
 
 
+def reachable(s: GuidanceState, centres: npt.NDArray[np.float64], pred: ImpactPrediction,
+              params: GuidanceParams) -> npt.NDArray[np.bool_]:
+    """Which subframe centres the vehicle can still reach (within `reach_tolerance`).
+
+    From the bias it has applied now, the vehicle drifts to PIP + free; with
+    the largest plan the limits allow toward a centre it gets `reach` further
+    along that direction (its lag, rate limit and envelope included). A centre
+    is reachable if what is missing is within the tolerance (a fraction of the
+    distance between subframe centres).
+    """
+    rows, cols = centres.shape[:2]
+    short = np.full((rows, cols), np.inf)
+    t_go = pred.time_to_cv_s
+    free = achieved_displacement(s.bias_est_ne_mps, (0.0, 0.0), t_go, pred, params)
+    base = (pred.impact_ne_m[0] + free[0], pred.impact_ne_m[1] + free[1])
+    pitch = float(np.nanmedian(np.hypot(*np.diff(centres, axis=1).reshape(-1, 2).T))) if cols > 1 else 1.0
+    tol = params.reach_tolerance * (pitch if math.isfinite(pitch) else 1.0)
+    cap = min(params.steering.max_bias_speed_mps, params.steering.max_bias_accel_mps2 * max(t_go, 0.0))
+    for r in range(rows):
+        for c in range(cols):
+            n, e = float(centres[r, c, 0]), float(centres[r, c, 1])
+            if not (math.isfinite(n) and math.isfinite(e)):
+                continue
+            dn, de = n - base[0], e - base[1]
+            dist = math.hypot(dn, de)
+            if dist <= tol or cap <= 0.0 or t_go <= params.steering.min_time_to_go_s:
+                short[r, c] = dist
+                continue
+            u = (dn / dist, de / dist)
+            got = achieved_displacement(s.bias_est_ne_mps, (u[0] * cap, u[1] * cap), t_go, pred, params)
+            along = (got[0] - free[0]) * u[0] + (got[1] - free[1]) * u[1]
+            short[r, c] = max(dist - max(along, 0.0), 0.0)
+    out = short <= tol
+    if not out.any() and np.isfinite(short).any():
+        out = short <= float(np.min(short)) + tol  # none in reach: the nearest misses
+    return out
+
+
+def _scan_bounds(pose: CameraPose, request: ScanRequest, ground_z: float) -> tuple[float, float, float, float] | None:
+    """The north/east box of the ground a scan covers, or None if a corner ray misses the ground."""
+    corners = footprints(pose, request, ground_z).reshape(-1, 2)
+    if not np.all(np.isfinite(corners)):
+        return None
+    return (float(corners[:, 0].min()), float(corners[:, 0].max()),
+            float(corners[:, 1].min()), float(corners[:, 1].max()))
+
+
+def _inside_bound(centres: npt.NDArray[np.float64], s: GuidanceState,
+                  params: GuidanceParams) -> npt.NDArray[np.bool_] | None:
+    """Which subframe sites lie inside the site bound, or None when there is no bound."""
+    if params.site_bound == "none" or s.site_bound_ne_m is None:
+        return None
+    n0, n1, e0, e1 = s.site_bound_ne_m
+    n = np.nan_to_num(centres[..., 0], nan=np.inf)
+    e = np.nan_to_num(centres[..., 1], nan=np.inf)
+    inside: npt.NDArray[np.bool_] = (n >= n0) & (n <= n1) & (e >= e0) & (e <= e1)
+    return inside
+
+
+def _best_inside(fom: npt.NDArray[np.float64], inside: npt.NDArray[np.bool_], current: tuple[int, int] | None,
+                 centres: npt.NDArray[np.float64], pred: ImpactPrediction) -> tuple[int, int]:
+    """The lowest-scoring subframe inside the bound; none inside: the current site, else the one nearest the PIP."""
+    if np.any(inside):
+        return choose(np.where(inside, fom, np.inf), "min")
+    if current is not None:
+        return current
+    d = np.hypot(centres[..., 0] - pred.impact_ne_m[0], centres[..., 1] - pred.impact_ne_m[1])
+    return choose(np.nan_to_num(d, nan=np.inf), "min")
+
+
 def _steer(s: GuidanceState, cyc: _Cycle, pred: ImpactPrediction, params: GuidanceParams) -> GuidanceState:
     """Plan the bias from now toward the current site and command its first value."""
     if s.site_ne_m is None:
@@ -675,7 +767,24 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
     pose_exp = _exposure_pose(scan, s)
     centres = footprint_centers(pose_exp, scan.request, ground_z)
     current = s.outstanding_site_index if s.site_ne_m is not None else None
-    idx = choose(fom, params.rule, current, params.hysteresis_margin)
+    choice_fom = fom
+    if params.reachability and s.site_ne_m is not None:
+        reach = reachable(s, centres, pred, params)
+        if reach.any():
+            # unreachable subframes cannot win: worse than any reachable one, in order of their scores
+            worst = float(np.nanmax(np.where(np.isfinite(fom), fom, np.nan))) if np.isfinite(fom).any() else 1.0
+            choice_fom = np.where(reach, fom, 2.0 * abs(worst) + 1.0 + fom)
+            choice_fom = np.where(np.isfinite(choice_fom), choice_fom, np.inf)
+            if current is not None and not reach[current]:
+                current = None
+    idx = choose(choice_fom, params.rule, current, params.hysteresis_margin)
+    if params.site_bound == "first-scan" and s.site_bound_ne_m is None:
+        s = replace(s, site_bound_ne_m=_scan_bounds(pose_exp, scan.request, ground_z))
+    inside = _inside_bound(centres, s, params)
+    if inside is not None and not inside[idx]:
+        idx = _best_inside(choice_fom, inside, current, centres, pred)
+    if current is not None and params.hold_alt_m > 0.0 and altitude_m(vehicle) <= params.hold_alt_m:
+        idx = current
     cyc.foms = tuple(tuple(float(x) for x in row) for row in fom)
     s = replace(s, scans_accepted=s.scans_accepted + 1, last_scan_t_us=scan.t_exposure_us,
                 decisions=s.decisions + 1)

@@ -596,3 +596,50 @@ def test_response_aware_plan_achieves_the_displacement_through_the_vehicle_lag()
     # the lag and the rate limit cost displacement: the command is larger than the ideal 2 D / T
     ideal = 2.0 * math.hypot(*want) / pred.time_to_cv_s
     assert math.hypot(*cmd.bias_vel_ne_mps) > 1.05 * ideal
+
+
+@pytest.mark.parametrize("rule", ["row-column"])
+def test_reachability_passes_over_a_smooth_site_the_vehicle_can_no_longer_reach(rule: str) -> None:
+    """Sliding east at 8 m/s at 100 m: the smoothest subframe, west, is out of reach, a nearly as
+    smooth one east is chosen instead; without reachability the paper's rules take the west one."""
+    results = {}
+    for reach in (False, True):
+        params = GuidanceParams(placement_lead_s=0.0, rule=rule, reachability=reach)
+        s, cmd = tracking(params, smooth=(1, 1))
+        s = dataclasses.replace(s, bias_est_ne_mps=(0.0, 8.0))  # the vehicle is sliding east
+        veh = vehicle(2.0, 110.0, ne=s.site_ne_m or (0.0, 0.0))
+        s, cmd, _ = run(s, 2.0, veh, None, params)
+        req = cmd.scan_request or s.outstanding
+        assert req is not None
+        pose = CameraPose(veh.pos_ned_m, NADIR_NORTH_UP_Q)
+        rough = {(r, c): 1.0 for r in range(3) for c in range(3)}
+        rough[(1, 0)] = 0.0   # the smoothest, west
+        rough[(1, 2)] = 0.05  # nearly as smooth, east
+        rough[(0, 2)] = rough[(2, 2)] = 0.3
+        rough[(0, 0)] = rough[(2, 0)] = 0.3
+        scan = scan_for(req, 9, 2.05, fom=rough, pose=pose)
+        s, cmd, _ = run(s, 3.0, vehicle(3.0, 100.0, ne=veh.pos_ned_m[:2]), scan, params)
+        results[reach] = cmd.chosen_index
+    assert results[False] == (1, 0)
+    assert results[True] == (1, 2)
+
+
+def test_reachable_subframes_against_the_drift() -> None:
+    """At 100 m sliding east at 8 m/s, only the eastern centres are in reach; with 4 m/s the
+    centre is too; high up, with time left, all of them."""
+    from avgs_fsw.core.guidance import reachable
+
+    params = GuidanceParams(placement_lead_s=0.0, reachability=True)
+    s, _ = tracking(params, smooth=(1, 1))
+    req = s.outstanding
+    assert req is not None
+    masks = {}
+    for alt, b in ((100.0, 8.0), (100.0, 4.0), (500.0, 8.0)):
+        st = dataclasses.replace(s, bias_est_ne_mps=(0.0, b))
+        veh = vehicle(2.0, alt)
+        pred = predict_impact(veh.pos_ned_m, veh.vel_ned_mps, alt, CONTOUR, keep_path=True)
+        cen = footprint_centers(CameraPose(veh.pos_ned_m, NADIR_NORTH_UP_Q), req, 0.0)
+        masks[(alt, b)] = reachable(st, cen, pred, params)[1].tolist()
+    assert masks[(100.0, 8.0)] == [False, False, True]
+    assert masks[(100.0, 4.0)] == [False, True, True]
+    assert masks[(500.0, 8.0)] == [True, True, True]
