@@ -1,0 +1,273 @@
+"""hil.plots: the run pictures from a synthetic run directory, a partial one and a damaged one."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+
+from hil.plots import (
+    CHOICE_COLOR,
+    MAX_VIEWS,
+    SENSOR_VIEWS_PNG,
+    SITE_PATH_PNG,
+    TRAJECTORY_PNG,
+    RangeFrame,
+    _pick,
+    load_run,
+    make_run_plots,
+    map_box,
+    mosaic,
+    plot_sensor_views,
+    range_frame,
+)
+from sim_bridge.scenario import load_scenario
+
+SEED = 3
+#: A small paper-digital surface (60 m at 0.25 m: 241 x 241 samples, built in well under a second).
+SURFACE = {"size_m": 60.0, "spacing_m": 0.25, "rock_count": 200, "boulder_count": 12, "rill_count": 0,
+           "large_crater_count": 0}
+HEADING_DEG = 60.0
+HALF_WIDTH_TAN = math.tan(math.radians(10.0))
+CHOICES = [(2, 1), (1, 1), (0, 0), (0, 2), (1, 2), (2, 2), (1, 0), (2, 0), (0, 1)]
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("AVGS_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "avgs-cache"))
+
+
+def _trajectory() -> tuple[list[str], list[list[float]]]:
+    """A 30 s descent from 1000 m to the ground, moving along HEADING_DEG and drifting a little."""
+    cols = ["t_s", "north_m", "east_m", "alt_m", "vn_mps", "ve_mps", "vd_mps", "bias_n_mps", "bias_e_mps",
+            "propellant_kg", "thrust_n"]
+    h = math.radians(HEADING_DEG)
+    rows = []
+    for k in range(301):
+        t = k * 0.1
+        s = 1.0 - t / 30.0
+        dr = 30.0 * (1.0 - s * s)  # downrange from the start, slowing down
+        n = -15.0 + dr * math.cos(h) - 2.0 * math.sin(h) * (1 - s)
+        e = -20.0 + dr * math.sin(h) + 2.0 * math.cos(h) * (1 - s)
+        alt = 1000.0 * s * s
+        v = 60.0 * s / 30.0
+        rows.append([t, n, e, alt, v * math.cos(h), v * math.sin(h), 2000.0 * s / 30.0, 0.0, 0.0,
+                     85.0 - 2.0 * t, 2000.0])
+    return cols, rows
+
+
+def _alt(t_s: float) -> float:
+    return 1000.0 * (1.0 - t_s / 30.0) ** 2
+
+
+def _write_run(d: Path, *, scans: bool = True, events: bool = True, sim: bool = True,
+               choose: bool = True, n_cycles: int = 28) -> Path:
+    d.mkdir(parents=True, exist_ok=True)
+    sc = load_scenario("paper-digital", {"surface": SURFACE})
+    (d / "scenario.json").write_text(json.dumps({"scenario": sc.to_mapping(), "seed": SEED, "mode": "guided",
+                                                 "lockstep": True, "overrides": []}, default=str))
+    cols, rows = _trajectory()
+    if sim:
+        td = rows[-1]
+        (d / "sim.json").write_text(json.dumps({
+            "scenario": "paper-digital", "seed": SEED, "verdict": "safe", "reasons": [],
+            "start": {"heading_deg": HEADING_DEG},
+            "touchdown": {"x_m": td[1], "y_m": td[2], "vertical_speed_mps": 2.4,
+                          "horizontal_speed_mps": 0.01, "slope_deg": 1.2, "max_obstacle_m": 0.05},
+            "propellant_used_kg": 60.0,
+            "surface": {"preset": "paper-digital", "shape": [241, 241], "spacing_m": 0.25,
+                        "origin_ne_m": [-30.0, -30.0]},
+            "trajectory": {"columns": cols, "rows": rows}}))
+    rng = np.random.default_rng(7)
+    if events:
+        lines: list[dict[str, Any]] = [{"kind": "start", "cycle_s": 1.0}]
+        for k in range(n_cycles + 1):
+            active = 2 <= k <= n_cycles - 3
+            cmds: dict[str, Any] = {"bias_vel_ne_mps": None, "landing_target_ne_m": None, "foms": None,
+                                    "chosen_index": None, "pip_ne_m": None, "predicted_impact_ne_m": None,
+                                    "time_to_go_s": None}
+            if active:
+                wob = 8.0 * math.exp(-k / 8.0)
+                cmds.update(pip_ne_m=[5.0 + wob * math.sin(k), 10.0 + wob * math.cos(k)],
+                            predicted_impact_ne_m=[4.0 + wob * math.cos(k), 9.0 - wob * math.sin(k)],
+                            landing_target_ne_m=[3.0 + wob * math.cos(2 * k), 8.0 + wob],
+                            chosen_index=list(CHOICES[k % len(CHOICES)]) if choose else None,
+                            foms=rng.random((3, 3)).tolist(),
+                            scan_request={"id": k, "center_tan": [0.0, 0.0], "half_width_tan": HALF_WIDTH_TAN})
+            mode = "standby" if k < 2 else ("track" if active else "locked")
+            lines.append({"kind": "cycle", "cycle": k, "t_us": k * 1_000_000, "mode": mode,
+                          "scan_frame": k - 2 if k >= 3 else None, "commands": cmds})
+        lines.insert(3, {"kind": "event", "t_us": 2_000_000, "event": "state", "text": "standby -> acquire",
+                         "data": {"old": "standby", "new": "acquire"}})
+        lines.append({"kind": "event", "t_us": 12_000_000, "event": "fallback", "text": "late scan",
+                      "data": {}})
+        lines.append({"kind": "event", "t_us": 5_000_000, "event": "site_refused",
+                      "text": "subframe (0, 1) refused: outside the total field of view",
+                      "data": {"index": [0, 1], "reason": "outside the total field of view"}})
+        lines.append({"kind": "event", "t_us": (n_cycles - 2) * 1_000_000, "event": "state",
+                      "text": "track -> locked", "data": {"old": "track", "new": "locked"}})
+        lines.append({"kind": "stop", "cycles": n_cycles + 1})
+        (d / "events.jsonl").write_text("\n".join(json.dumps(x) for x in lines) + "\n")
+    if scans:
+        (d / "scans").mkdir(exist_ok=True)
+        for frame in range(1, n_cycles - 3):
+            t_us = (frame + 2) * 1_000_000
+            sub = (0.5 + 0.2 * rng.standard_normal((3, 3, 100, 100))).astype(np.float32)
+            np.savez(d / "scans" / f"scan_{frame:04d}.npz", subframes=sub, t_exposure_us=t_us,
+                                request_id=frame, center_tan=np.zeros(2), half_width_tan=HALF_WIDTH_TAN)
+    return d
+
+
+def _image(path: Path) -> np.ndarray:
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    assert img is not None, f"{path} is not a readable image"
+    return img
+
+
+def _yellow_pixels(img: np.ndarray) -> int:
+    r, g, b = (int(CHOICE_COLOR[k:k + 2], 16) for k in (1, 3, 5))
+    diff = np.abs(img.astype(int) - np.array([b, g, r])).sum(axis=2)
+    return int(np.count_nonzero(diff < 40))
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[Path]]:
+    """A complete run directory and its pictures, drawn once for the tests that look at them."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("AVGS_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "avgs-cache"))
+    try:
+        d = _write_run(tmp_path_factory.mktemp("full") / "run")
+        return d, make_run_plots(d)
+    finally:
+        mp.undo()
+
+
+def test_a_full_run_directory_gives_the_three_pictures(full_run: tuple[Path, list[Path]]) -> None:
+    d, out = full_run
+    assert [p.name for p in out] == [TRAJECTORY_PNG, SENSOR_VIEWS_PNG, SITE_PATH_PNG]
+    for p in out:
+        assert p.parent == d and p.is_file()
+        img = _image(p)
+        assert img.shape[0] >= 600 and img.shape[1] >= 800, (p.name, img.shape)
+        assert img.shape[0] <= 4000 and img.shape[1] <= 4000, (p.name, img.shape)
+        assert float(img.std()) > 10.0, f"{p.name} looks blank"
+    assert not list(d.glob("*.tmp.png"))
+
+
+def test_the_chosen_subframes_are_outlined_only_when_there_is_a_choice(
+        full_run: tuple[Path, list[Path]], tmp_path: Path) -> None:
+    with_choice = _image(full_run[1][1])
+    d = _write_run(tmp_path / "b", choose=False)
+    without = _image(plot_sensor_views(load_run(d), d / SENSOR_VIEWS_PNG))  # type: ignore[arg-type]
+    # 23 views, each with an outline (and most with an arrow) in the choice colour, against none.
+    assert _yellow_pixels(with_choice) > 23 * 300
+    assert _yellow_pixels(without) < 50
+
+
+def test_a_partial_directory_still_gives_what_it_can(tmp_path: Path) -> None:
+    d = _write_run(tmp_path / "partial", scans=False, events=False)
+    out = make_run_plots(d)
+    assert [p.name for p in out] == [TRAJECTORY_PNG, SITE_PATH_PNG]
+    for p in out:
+        assert _image(p).shape[0] >= 600
+    # Scans and events but no simulator record (the simulator died): the views, and the chosen
+    # sites over the map; no trajectory to draw.
+    d2 = _write_run(tmp_path / "nosim", sim=False, n_cycles=10)
+    assert [p.name for p in make_run_plots(d2)] == [SENSOR_VIEWS_PNG, SITE_PATH_PNG]
+
+
+def test_an_empty_or_damaged_directory_never_raises(tmp_path: Path) -> None:
+    assert make_run_plots(tmp_path / "does-not-exist") == []
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert make_run_plots(empty) == []
+    d = _write_run(tmp_path / "damaged", n_cycles=10)
+    (d / "sim.json").write_text("{not json")
+    with open(d / "events.jsonl", "a") as f:
+        f.write('{"kind": "cycle", "cycle": "x"}\n[1, 2]\n{"truncated": \n')
+    (d / "scans" / "scan_0002.npz").write_bytes(b"garbage")
+    np.savez(d / "scans" / "scan_0003.npz", subframes=np.zeros((5, 5), np.float32))
+    (d / "scenario.json").write_text(json.dumps({"scenario": {"surface": {"preset": "no-such"}}}))
+    out = make_run_plots(d)
+    assert [p.name for p in out] == [SENSOR_VIEWS_PNG]  # 4 readable scans left; no trajectory, no map
+
+
+def test_views_carry_the_altitude_and_side_at_exposure(full_run: tuple[Path, list[Path]]) -> None:
+    from hil.plots import _load_view
+
+    run = load_run(full_run[0])
+    by_frame = {c.scan_frame: c for c in run.cycles if c.scan_frame is not None}
+    frame, path = run.scans[4]
+    v = _load_view(run, frame, path, by_frame)
+    assert v is not None and v.t_s == pytest.approx(frame + 2)
+    assert v.alt_m == pytest.approx(_alt(frame + 2), rel=1e-3)
+    assert v.side_m == pytest.approx(2 * _alt(frame + 2) * HALF_WIDTH_TAN, rel=1e-3)
+    assert v.cycle is not None and v.cycle.chosen_index == CHOICES[(frame + 2) % len(CHOICES)]
+    assert v.refused == () and v.trouble is None
+    refused = _load_view(run, *run.scans[2], by_frame)  # used by the cycle at 5 s
+    assert refused is not None and refused.refused == ((0, 1),) and refused.trouble == "site refused"
+
+
+def test_mosaic_puts_row_zero_on_top_and_column_zero_on_the_left() -> None:
+    sub = np.zeros((3, 3, 4, 5), np.float32)
+    for r in range(3):
+        for c in range(3):
+            sub[r, c] = 10 * r + c
+    sub[0, 2, 1, 3] = -1.0
+    img = mosaic(sub)
+    assert img.shape == (12, 15)
+    assert img[0, 14] == 2 and img[11, 0] == 20 and img[5, 7] == 11
+    assert img[1, 2 * 5 + 3] == -1.0
+
+
+def test_range_frame_is_along_the_first_horizontal_velocity(full_run: tuple[Path, list[Path]]) -> None:
+    run = load_run(full_run[0])
+    frame = range_frame(run)
+    assert frame is not None
+    assert math.degrees(frame.heading_rad) == pytest.approx(HEADING_DEG, abs=0.01)
+    h = math.radians(HEADING_DEG)
+    f = RangeFrame((1.0, 2.0), h)
+    dr, cr = f.project(1.0 + 10 * math.cos(h), 2.0 + 10 * math.sin(h))
+    assert float(dr) == pytest.approx(10.0) and float(cr) == pytest.approx(0.0, abs=1e-9)
+    right = h + math.pi / 2  # to the right of the heading (clockwise from north)
+    dr, cr = f.project(1.0 + 3 * math.cos(right), 2.0 + 3 * math.sin(right))
+    assert float(dr) == pytest.approx(0.0, abs=1e-9) and float(cr) == pytest.approx(3.0)
+
+
+def test_map_box_holds_the_points_and_stays_on_the_grid() -> None:
+    from sim_bridge.surface.model import Surface
+
+    s = Surface(np.zeros((101, 201), np.float32), np.ones((101, 201), np.float32), 0.5, (-25.0, -50.0))
+    box = map_box(s, [0.0, 5.0], [-10.0, 10.0], margin_m=2.0, min_side_m=10.0)
+    assert box is not None
+    e0, e1, n0, n1 = box.extent(s)
+    assert e0 <= -12.0 and e1 >= 12.0 and n0 <= -2.5 and n1 >= 7.5
+    assert e1 - e0 < 26.0 and n1 - n0 < 12.0
+    sq = map_box(s, [0.0, 5.0], [-10.0, 10.0], margin_m=2.0, min_side_m=10.0, square=True)
+    assert sq is not None and (sq.i1 - sq.i0) == pytest.approx(sq.j1 - sq.j0, abs=2)
+    clipped = map_box(s, [-100.0, 100.0], [-100.0, 100.0], margin_m=5.0, min_side_m=1.0)
+    assert clipped is not None and (clipped.i0, clipped.i1, clipped.j0, clipped.j1) == (0, 101, 0, 201)
+    assert map_box(s, [500.0], [500.0], margin_m=1.0, min_side_m=1.0) is None
+
+
+def test_pick_keeps_the_first_and_last_and_the_order() -> None:
+    assert _pick(5, MAX_VIEWS) == [0, 1, 2, 3, 4]
+    p = _pick(100, MAX_VIEWS)
+    assert p[0] == 0 and p[-1] == 99 and len(p) == MAX_VIEWS and p == sorted(set(p))
+
+
+def test_the_map_uses_the_surface_seed_the_simulator_recorded(tmp_path: Path) -> None:
+    from hil.plots import RunRecord, surface_seed
+
+    run = RunRecord(tmp_path, scenario={"seed": 3}, sim={"seed": 3, "surface_seed": 9, "surface": {"seed": 11}})
+    assert surface_seed(run) == 11
+    run.sim = {"seed": 3, "surface_seed": 9}
+    assert surface_seed(run) == 9
+    run.sim = {"seed": 3}
+    assert surface_seed(run, 5) == 5
+    assert surface_seed(run) == 3
