@@ -17,13 +17,21 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy import signal as sps
 
 from avgs_fsw.errors import InputError, ParamError
 from avgs_fsw.params import param
+
+
+def _sps() -> Any:
+    """scipy.signal, imported on first use: it costs half a second of start-up that most runs never need."""
+    from scipy import signal
+
+    return signal
+
 
 _OFFSET_LIMIT = 1.0e4
 
@@ -92,13 +100,13 @@ def _sos(kind: str, order: int, corners_hz: tuple[float, ...], fs_hz: float) -> 
     if kind == "lowpass":
         if corners_hz[0] >= _NYQ_FRACTION * nyq:
             return None
-        sos = sps.butter(order, corners_hz[0], btype="lowpass", fs=fs_hz, output="sos")
+        sos = _sps().butter(order, corners_hz[0], btype="lowpass", fs=fs_hz, output="sos")
     else:
         lo, hi = corners_hz
         if hi >= _NYQ_FRACTION * nyq:
-            sos = sps.butter(order, lo, btype="highpass", fs=fs_hz, output="sos")
+            sos = _sps().butter(order, lo, btype="highpass", fs=fs_hz, output="sos")
         else:
-            sos = sps.butter(order, (lo, hi), btype="bandpass", fs=fs_hz, output="sos")
+            sos = _sps().butter(order, (lo, hi), btype="bandpass", fs=fs_hz, output="sos")
     out: npt.NDArray[np.float64] = np.asarray(sos, dtype=np.float64)
     return out  # cached and shared: callers must not modify it
 
@@ -106,7 +114,7 @@ def _sos(kind: str, order: int, corners_hz: tuple[float, ...], fs_hz: float) -> 
 @functools.lru_cache(maxsize=64)
 def _zi(sos: bytes, n_sections: int) -> npt.NDArray[np.float64]:
     arr = np.frombuffer(sos, dtype=np.float64).reshape(n_sections, 6)
-    out: npt.NDArray[np.float64] = np.asarray(sps.sosfilt_zi(arr), dtype=np.float64)
+    out: npt.NDArray[np.float64] = np.asarray(_sps().sosfilt_zi(arr), dtype=np.float64)
     out.setflags(write=False)
     return out
 
@@ -117,10 +125,10 @@ def _filter(sos: npt.NDArray[np.float64] | None, x: npt.NDArray[np.float64],
     if sos is None:
         return x
     if zero_phase:
-        y: npt.NDArray[np.float64] = sps.sosfiltfilt(sos, x, axis=-1)
+        y: npt.NDArray[np.float64] = _sps().sosfiltfilt(sos, x, axis=-1)
         return y
     zi = _zi(sos.tobytes(), sos.shape[0])[:, None, :] * x[None, :, :1]
-    out, _ = sps.sosfilt(sos, x, axis=-1, zi=zi)
+    out, _ = _sps().sosfilt(sos, x, axis=-1, zi=zi)
     result: npt.NDArray[np.float64] = out
     return result
 
