@@ -75,6 +75,10 @@ class ExecutiveParams:
                                   doc="no vehicle message for this long (wall time): link lost")
     poll_s: float = param(0.005, unit="s", min=0.0, max=1.0, doc="longest wait for link traffic")
     exit_when_landed: bool = param(True, doc="stop after the cycle that sees touchdown")
+    stale_grace_s: float = param(0.1, unit="s", min=0.0, max=10.0,
+                                 doc="vehicle time past a boundary without a position for it: wait this "
+                                     "long (wall time) for the position before the cycle runs on the old "
+                                     "state (the rest of the state set may arrive first)")
 
 
 class SiteDesignator(Protocol):
@@ -142,6 +146,7 @@ class Executive:
         self._link_lost = False
         self._stop = False
         self._refused_seen = _refused_frames(camera)
+        self._stale_seen_s: float | None = None
 
     # -- the loop ---------------------------------------------------------------
 
@@ -192,7 +197,8 @@ class Executive:
             boundary = self._next_us + behind * self._cycle_us
             self._cycle(boundary, int(behind))
             self._next_us = boundary + self._cycle_us
-        elif (stale := self._stale_boundary(t_us)) is not None:
+            self._stale_seen_s = None
+        elif (stale := self._stale_boundary(t_us, now_s)) is not None:
             # The position stopped while the vehicle's clock runs on: the cycle still runs, on the old
             # state, so that the guidance falls back (no steering on stale data) and says so.
             self.stats.stale_cycles += 1
@@ -201,14 +207,23 @@ class Executive:
         elif not self._link_lost and now_s - self._last_rx_s > self.params.link_timeout_s:
             self._lose_link(now_s - self._last_rx_s)
 
-    def _stale_boundary(self, state_t_us: int) -> int | None:
-        """The newest boundary the vehicle's clock has passed, if the state there is older than the timeout."""
+    def _stale_boundary(self, state_t_us: int, now_s: float) -> int | None:
+        """The newest boundary the vehicle's clock has passed, if the state there is older than the timeout.
+
+        Only once no position for it came within `stale_grace_s` (wall) of seeing the clock pass it.
+        """
         vt = self.link.vehicle_time_us
         if vt is None or self._next_us is None:
             return None
         boundary = vt // self._cycle_us * self._cycle_us
         if boundary < self._next_us or boundary - state_t_us <= self.guidance.state_timeout_s * _US:
+            self._stale_seen_s = None
             return None
+        if self._stale_seen_s is None:
+            self._stale_seen_s = now_s
+        if now_s - self._stale_seen_s < self.params.stale_grace_s:
+            return None
+        self._stale_seen_s = None
         return int(boundary)
 
     # -- one cycle --------------------------------------------------------------
