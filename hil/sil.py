@@ -249,7 +249,7 @@ def run_sil(opts: SilOptions, progress: Callable[[str, bool], None] | None = Non
     wall = time.perf_counter() - wall0
     summary = _summary(out, opts, wall, failure)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    if opts.plots and failure is None:
+    if opts.plots:  # also for a failed run: the pictures show what was recorded
         try:
             from hil.plots import make_run_plots
 

@@ -271,3 +271,10 @@ def test_the_map_uses_the_surface_seed_the_simulator_recorded(tmp_path: Path) ->
     run.sim = {"seed": 3}
     assert surface_seed(run, 5) == 5
     assert surface_seed(run) == 3
+
+
+def test_plots_command_errors_name_the_directory(tmp_path: Path) -> None:
+    from hil.cli import main
+
+    assert main(["plots", str(tmp_path / "missing")]) == 2
+    assert main(["plots", str(tmp_path)]) == 2
