@@ -15,8 +15,11 @@ The map is an `.npz` with `unsafe` (bool, grid order [i north, j east]),
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -48,10 +51,16 @@ def save_hazard_mask(path: Path, unsafe: npt.ArrayLike, origin_ne_m: tuple[float
     """Write a hazard mask for the oracle (written to a temporary name, then renamed)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, unsafe=np.asarray(unsafe, dtype=bool),
-                        origin_ne_m=np.asarray(origin_ne_m, dtype=np.float64), spacing_m=float(spacing_m))
-    tmp.replace(path)
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez_compressed(f, unsafe=np.asarray(unsafe, dtype=bool),
+                                origin_ne_m=np.asarray(origin_ne_m, dtype=np.float64), spacing_m=float(spacing_m))
+        os.replace(name, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(name)
+        raise
     return path
 
 
@@ -116,7 +125,7 @@ class HazardOracle:
         inside = d2 <= r * r
         if not inside.any():
             return (float(pip_ne_m[0]), float(pip_ne_m[1]))
-        ok = inside & (clear >= np.float32(self.params.margin_m))
+        ok = inside & (clear > 0.0) & (clear >= np.float32(self.params.margin_m))
         if ok.any():
             k = int(np.argmin(np.where(ok, d2, np.inf)))
         else:

@@ -15,6 +15,20 @@ puts it behind the links and flies it:
 
 The run record (`--result`) is JSON: the start drawn, the touchdown report,
 propellant, cycles, missed cycles, timings and the true trajectory.
+
+`serve_sim` is `avgs sim --serve`: one process for many landings. The camera
+server stays up and surfaces stay in memory between runs; each run gets a
+new world (its own seeded streams) and a new MAVLink vehicle link on the same
+address, so a run's result does not depend on what the process flew before.
+Requests are JSON lines on stdin, answers JSON lines on stdout
+(docs/campaigns.md):
+
+    {"op": "run", "id": ID, "seed": N, "surface_seed": M|null, "scenario": NAME|FILE|null,
+     "overrides": [...]|null, "tlog": PATH|null, "result": PATH|null, "scans": DIR|null,
+     "trajectory": true}
+        -> {"id": ID, "status": "ready", "setup_s": S} once the link is open (start the
+           flight software's run now), then {"id": ID, "status": "done", "record": {...}}
+    {"op": "ping"} -> {"status": "pong"};  {"op": "quit"} or end of input: exit
 """
 
 from __future__ import annotations
@@ -23,6 +37,7 @@ import dataclasses
 import json
 import logging
 import math
+import os
 import signal
 import threading
 import time
@@ -113,20 +128,35 @@ class TrajectoryRecorder:
                           *s.vel_ned_mps, *s.bias_applied_ne_mps, s.propellant_kg, s.thrust_n))
 
 
-class World:
-    """A scenario's world for one seed: surface, lander, gimbal and camera."""
+def build_scene(scenario: Scenario, surface_seed: int) -> RadianceMap:
+    """The surface of `scenario` for `surface_seed` and its radiance under the scenario's sun, ready to render."""
+    surface = cached_surface(scenario.surface_preset, scenario.surface_params, surface_seed)
+    radiance = cached_radiance(surface, scenario.surface_preset, scenario.surface_params, surface_seed,
+                               scenario.sun.sun())
+    return RadianceMap.build(surface, radiance)
 
-    def __init__(self, scenario: Scenario, seed: int, *, report_pose: bool = False) -> None:
+
+class World:
+    """A scenario's world for one seed: surface, lander, gimbal and camera.
+
+    The surface is built from `surface_seed` (default: the scenario's `surface.seed`, else the
+    run seed); `scene`
+    passes one already built for it (what `serve_sim` keeps between runs).
+    """
+
+    def __init__(self, scenario: Scenario, seed: int, *, report_pose: bool = False,
+                 surface_seed: int | None = None, scene: RadianceMap | None = None) -> None:
         self.scenario = scenario
         self.seed = int(seed)
+        if surface_seed is None:  # the scenario's own surface seed, else the run seed
+            surface_seed = scenario.surface_seed if scenario.surface_seed is not None else self.seed
+        self.surface_seed = int(surface_seed)
         self.rng = streams(self.seed)
         t0 = time.perf_counter()
-        self.surface_seed = scenario.surface_seed if scenario.surface_seed is not None else self.seed
-        self.surface: Surface = cached_surface(scenario.surface_preset, scenario.surface_params,
-                                               self.surface_seed)
-        radiance = cached_radiance(self.surface, scenario.surface_preset, scenario.surface_params,
-                                   self.surface_seed, scenario.sun.sun())
-        self.scene = RadianceMap.build(self.surface, radiance)
+        if scene is None:
+            scene = build_scene(scenario, self.surface_seed)
+        self.surface: Surface = scene.surface
+        self.scene = scene
         self.setup_s = time.perf_counter() - t0
         self.start = draw_start(scenario.initial, self.surface.center_ne_m, self.rng["start"])
         off = unguided_offset_ne_m(scenario, self.start)
@@ -242,7 +272,6 @@ class _Stop:
 def run_sim(world: World, opts: SimOptions, progress: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Fly the world behind MAVLink and Zenoh until touchdown (or the time limit); the run record."""
     sc = world.scenario
-    stats = SimStats()
     stop = _Stop()
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
@@ -254,75 +283,96 @@ def run_sim(world: World, opts: SimOptions, progress: Callable[[dict[str, Any]],
     server = CameraServer(render, info, CameraServerOptions(vehicle=opts.vehicle_id,
                                                             listen=opts.zenoh_listen))
     link = VehicleLink(opts.mavlink_url, opts.gcs_url, tlog_path=opts.tlog_path)
-    reason = "touchdown"
     try:
         server.start(threaded=not opts.lockstep)
-        # Wait for the flight software to be there (its heartbeat), serving the camera meanwhile.
-        deadline = time.monotonic() + sc.run.connect_timeout_s
-        first = world.vehicle_state()
-        link.publish_state(first, force=True, propellant_fraction=_fuel(world))
-        while link.fsw_heartbeat is None and not stop.flag:
-            link.pump(0.02)
-            server.poll(0.0)
-            link.publish_state(dataclasses.replace(first, t_us=world.t_us), force=False)
-            if time.monotonic() > deadline:
-                raise SimError(f"no heartbeat from the flight software within {sc.run.connect_timeout_s:g} s")
-        cycle_us = int(round(sc.run.cycle_s * _US))
-        k = world.t_us // cycle_us
-        wall_start = time.monotonic()
-        t_sim0 = world.lander.state.t_s
-        landed_cycles = 0
-        while not stop.flag:
-            t_us = k * cycle_us
-            if t_us > world.t_us:
-                _integrate(world, link, server, t_us / _US, opts, sc, stop, wall_start, t_sim0)
-                if stop.flag:
-                    break
-            if world.lander.landed:
-                # one more cycle on the ground, so the flight software sees the touchdown
-                landed_cycles += 1
-                if landed_cycles > opts.landed_cycles:
-                    break
-            link.publish_state(world.vehicle_state(), force=True, propellant_fraction=_fuel(world))
-            if opts.lockstep:
-                ok = link.wait_for_cycle_marker(k, sc.run.lockstep_timeout_s, t_us=t_us,
-                                                on_idle=lambda: server.poll(0.001))
-                server.poll(0.0)
-                if not ok:
-                    stats.missed_cycles += 1
-                    log.warning("cycle %d: no answer from the flight software in %.1f s",
-                                k, sc.run.lockstep_timeout_s)
-            stats.cycles += 1
-            _apply_commands(world, link)
-            if progress is not None:
-                s = world.lander.state
-                progress({"t_s": s.t_s, "alt_m": world.lander.alt_agl_m, "cycle": int(k),
-                          "propellant_kg": world.lander.propellant_used_kg})
-            if world.lander.state.t_s - t_sim0 > sc.run.max_sim_s:
-                reason = "time limit"
-                break
-            k += 1
-        if stop.flag:
-            reason = "stopped"
-        # Keep routing a moment so the last messages reach the ground station.
-        end = time.monotonic() + opts.linger_s
-        while time.monotonic() < end and not stop.flag:
-            link.pump(0.05)
-            server.poll(0.0)
-        report = world.judge() if world.lander.landed else None
-        if report is not None:
-            link.send_status_text(f"touchdown {report.verdict}: ({report.north_m:.1f}, {report.east_m:.1f}) m")
-            link.pump(0.0)
-        stats.wall_time_s = time.perf_counter() - wall0
-        record = _record(world, report, stats, reason, server, link)
+        record = fly(world, link, server, opts, stop, progress, wall0)
     finally:
         server.stop()
         link.close()
     if opts.result_path is not None:
-        opts.result_path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = opts.result_path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(record, indent=1))
-        tmp.replace(opts.result_path)
+        _write_json(opts.result_path, record)
+    return record
+
+
+def _write_json(path: Path, record: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(record, indent=1))
+    tmp.replace(path)
+
+
+def fly(world: World, link: VehicleLink, server: CameraServer, opts: SimOptions, stop: _Stop,
+        progress: Callable[[dict[str, Any]], None] | None = None, wall0: float | None = None) -> dict[str, Any]:
+    """One landing over links already open: wait for the flight software, fly to touchdown; the run record.
+
+    `stop.flag` ends the run early; `wall0` is the wall clock the run's wall
+    time counts from (default: now).
+    """
+    sc = world.scenario
+    stats = SimStats()
+    wall0 = time.perf_counter() if wall0 is None else wall0
+    served0, bad0 = server.frames_served, server.bad_requests
+    reason = "touchdown"
+    # Wait for the flight software to be there (its heartbeat), serving the camera meanwhile.
+    deadline = time.monotonic() + sc.run.connect_timeout_s
+    first = world.vehicle_state()
+    link.publish_state(first, force=True, propellant_fraction=_fuel(world))
+    while link.fsw_heartbeat is None and not stop.flag:
+        link.pump(0.02)
+        server.poll(0.0)
+        link.publish_state(dataclasses.replace(first, t_us=world.t_us), force=False)
+        if time.monotonic() > deadline:
+            raise SimError(f"no heartbeat from the flight software within {sc.run.connect_timeout_s:g} s")
+    cycle_us = int(round(sc.run.cycle_s * _US))
+    k = world.t_us // cycle_us
+    wall_start = time.monotonic()
+    t_sim0 = world.lander.state.t_s
+    landed_cycles = 0
+    while not stop.flag:
+        t_us = k * cycle_us
+        if t_us > world.t_us:
+            _integrate(world, link, server, t_us / _US, opts, sc, stop, wall_start, t_sim0)
+            if stop.flag:
+                break
+        if world.lander.landed:
+            # one more cycle on the ground, so the flight software sees the touchdown
+            landed_cycles += 1
+            if landed_cycles > opts.landed_cycles:
+                break
+        link.publish_state(world.vehicle_state(), force=True, propellant_fraction=_fuel(world))
+        if opts.lockstep:
+            ok = link.wait_for_cycle_marker(k, sc.run.lockstep_timeout_s, t_us=t_us,
+                                            on_idle=lambda: server.poll(0.001))
+            server.poll(0.0)
+            if not ok:
+                stats.missed_cycles += 1
+                log.warning("cycle %d: no answer from the flight software in %.1f s",
+                            k, sc.run.lockstep_timeout_s)
+        stats.cycles += 1
+        _apply_commands(world, link)
+        if progress is not None:
+            s = world.lander.state
+            progress({"t_s": s.t_s, "alt_m": world.lander.alt_agl_m, "cycle": int(k),
+                      "propellant_kg": world.lander.propellant_used_kg})
+        if world.lander.state.t_s - t_sim0 > sc.run.max_sim_s:
+            reason = "time limit"
+            break
+        k += 1
+    if stop.flag:
+        reason = "stopped"
+    # Keep routing a moment so the last messages reach the ground station.
+    end = time.monotonic() + opts.linger_s
+    while time.monotonic() < end and not stop.flag:
+        link.pump(0.05)
+        server.poll(0.0)
+    report = world.judge() if world.lander.landed else None
+    if report is not None:
+        link.send_status_text(f"touchdown {report.verdict}: ({report.north_m:.1f}, {report.east_m:.1f}) m")
+        link.pump(0.0)
+    stats.wall_time_s = time.perf_counter() - wall0
+    record = _record(world, report, stats, reason, server, link)
+    record["frames_served"] = server.frames_served - served0
+    record["bad_requests"] = server.bad_requests - bad0
     return record
 
 
@@ -385,6 +435,7 @@ def _record(world: World, report: TouchdownReport | None, stats: SimStats, reaso
     return {
         "scenario": sc.name,
         "seed": world.seed,
+        "surface_seed": world.surface_seed,
         "end": reason,
         "start": world.start.to_mapping(),
         "start_state": {"t_s": world.trajectory.rows[0][0] if world.trajectory.rows else 0.0,
@@ -406,3 +457,141 @@ def _record(world: World, report: TouchdownReport | None, stats: SimStats, reaso
         "trajectory": {"columns": list(TrajectoryRecorder.COLUMNS),
                        "rows": [list(r) for r in world.trajectory.rows]},
     }
+
+
+# --------------------------------------------------------------------------- serving many runs
+
+
+def _refuse_render(request: ScanRequest) -> Scan:
+    raise SimError("no run in progress")
+
+
+class _SceneCache:
+    """The scenes of the last few (scenario, surface seed, sun) kept in memory between runs."""
+
+    def __init__(self, size: int = 2) -> None:
+        self.size = size
+        self._entries: dict[str, RadianceMap] = {}
+
+    def get(self, scenario: Scenario, surface_seed: int) -> RadianceMap:
+        from avgs_fsw.params import to_mapping
+
+        key = json.dumps({"preset": scenario.surface_preset, "params": to_mapping(scenario.surface_params),
+                          "seed": int(surface_seed), "sun": to_mapping(scenario.sun)}, sort_keys=True, default=str)
+        scene = self._entries.pop(key, None)
+        if scene is None:
+            scene = build_scene(scenario, surface_seed)
+        self._entries[key] = scene
+        while len(self._entries) > self.size:
+            self._entries.pop(next(iter(self._entries)))
+        return scene
+
+
+def serve_sim(scenario_source: str, overrides: list[str], opts: SimOptions, *, report_pose: bool = False,
+              requests: Any = None, replies: Any = None) -> int:
+    """Fly one landing per `run` request (JSON lines in, JSON lines out), keeping the process between them."""
+    import sys
+
+    from avgs_fsw.errors import AvgsError
+    from avgs_fsw.params import parse_overrides
+    from sim_bridge.scenario import load_scenario
+
+    requests = requests if requests is not None else sys.stdin
+    replies = replies if replies is not None else sys.stdout
+
+    def reply(obj: dict[str, Any]) -> None:
+        replies.write(json.dumps(obj, separators=(",", ":"), default=str) + "\n")
+        replies.flush()
+
+    scenarios: dict[str, Scenario] = {}
+
+    def scenario_for(source: str, ov: list[str]) -> Scenario:
+        key = json.dumps([source, ov])
+        if key not in scenarios:
+            scenarios[key] = load_scenario(source, parse_overrides(ov))
+        return scenarios[key]
+
+    default = scenario_for(scenario_source, list(overrides))
+    info = info_from_camera_params(default.camera)
+    scenes = _SceneCache()
+    stop = _Stop()
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    server = CameraServer(_refuse_render, info, CameraServerOptions(vehicle=opts.vehicle_id,
+                                                                    listen=opts.zenoh_listen))
+    server.start(threaded=False)
+    try:
+        reply({"status": "serving", "pid": os.getpid()})
+        for line in requests:
+            if stop.flag:
+                break
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                req = json.loads(line)
+                if not isinstance(req, dict):
+                    raise ValueError("not an object")
+            except ValueError as exc:
+                reply({"status": "error", "error": f"not a JSON object: {exc}"})
+                continue
+            op = req.get("op")
+            if op == "quit":
+                break
+            if op == "ping":
+                reply({"id": req.get("id"), "status": "pong"})
+                continue
+            if op != "run":
+                reply({"id": req.get("id"), "status": "error", "error": f"unknown op {op!r} (known: run, ping, quit)"})
+                continue
+            try:
+                reply(_serve_one(req, scenario_for, scenes, server, info, opts, stop, report_pose,
+                                 (scenario_source, list(overrides)), reply))
+            except (AvgsError, OSError, ValueError, KeyError, TypeError) as exc:
+                reply({"id": req.get("id"), "status": "error", "error": f"{type(exc).__name__}: {exc}"})
+    finally:
+        server.stop()
+    return 0
+
+
+def _serve_one(req: dict[str, Any], scenario_for: Callable[[str, list[str]], Scenario], scenes: _SceneCache,
+               server: CameraServer, info: Any, opts: SimOptions, stop: _Stop, report_pose: bool,
+               defaults: tuple[str, list[str]], reply: Callable[[dict[str, Any]], None]) -> dict[str, Any]:
+    """One run of `serve_sim`: the world, a fresh vehicle link, the landing; the answer to send."""
+    rid = req.get("id")
+    wall0 = time.perf_counter()
+    source = req.get("scenario") or defaults[0]
+    ov = req.get("overrides")
+    scenario = scenario_for(str(source), list(defaults[1] if ov is None else ov))
+    if info_from_camera_params(scenario.camera) != info:
+        return {"id": rid, "status": "error",
+                "error": "this run's camera differs from the one served: start a new simulator for it"}
+    seed = int(req["seed"])
+    if seed < 0:
+        return {"id": rid, "status": "error", "error": f"seed {seed}: must be non-negative"}
+    surface_seed = req.get("surface_seed")
+    surface_seed = seed if surface_seed is None else int(surface_seed)
+    scene = scenes.get(scenario, surface_seed)
+    world = World(scenario, seed, report_pose=report_pose, surface_seed=surface_seed, scene=scene)
+    # queries left over from an earlier run are answered with an error, never rendered
+    server.render = _refuse_render
+    server.poll(0.0)
+    render: Callable[[ScanRequest], Scan] = world.render
+    if req.get("scans"):
+        render = _saving(world.render, Path(req["scans"]))
+    tlog = Path(req["tlog"]) if req.get("tlog") else None
+    run_opts = dataclasses.replace(opts, tlog_path=tlog, result_path=None, scans_dir=None)
+    link = VehicleLink(opts.mavlink_url, opts.gcs_url, tlog_path=tlog)
+    try:
+        server.render = render
+        reply({"id": rid, "status": "ready", "setup_s": time.perf_counter() - wall0})
+        record = fly(world, link, server, run_opts, stop, None, wall0)
+    finally:
+        server.render = _refuse_render
+        link.close()
+    record["setup_s"] = world.setup_s
+    if req.get("result"):
+        _write_json(Path(req["result"]), record)
+    if not req.get("trajectory", True):
+        record.pop("trajectory", None)
+    return {"id": rid, "status": "done", "record": record}

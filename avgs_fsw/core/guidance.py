@@ -54,6 +54,7 @@ from avgs_fsw.core.steering import (
     plan_bias,
     remaining_displacement,
 )
+from avgs_fsw.core.texture import gradient_contrast
 from avgs_fsw.core.vehicle import VehicleState
 from avgs_fsw.errors import InputError, ParamError
 from avgs_fsw.params import param
@@ -93,7 +94,9 @@ class GuidanceParams:
     grid: tuple[int, int] = param((3, 3), unit="subframe", min=1, max=15, doc="rows, columns of the scan")
     samples: tuple[int, int] = param((100, 100), unit="sample", min=2, max=4096,
                                      doc="lines, elements of each subframe")
-    fom: str = param("digital", choices=("digital", "lab"), doc="figure of merit")
+    fom: str = param("digital", choices=("digital", "lab", "gradient"),
+                     doc="figure of merit (gradient: fine-texture contrast over the mean level, "
+                         "avgs_fsw.core.texture)")
     rule: str = param("row-column", choices=("min", "row-column"), doc="site choice rule")
     hysteresis_margin: float = param(0.0, unit="1", min=0.0, max=10.0,
                                      doc="keep the current site unless another is better by this "
@@ -125,13 +128,24 @@ class GuidanceParams:
         doc="camera-to-body rotation of a fixed camera (default: boresight along body z, "
             "image up along body x)")
     fallback_zero_bias: bool = param(True, doc="command a zero bias in fallback (false: send nothing)")
-    fom_normalize: str = param("none", choices=("none", "mean"),
-                               doc="divide the digital figure of merit by the subframe's mean level "
-                                   "(mean: contrast as AC/DC, so a dark, shadowed subframe does not pass "
-                                   "for a smooth one)")
+    scan_placement: str = param("anchor", choices=("anchor", "centre"),
+                                doc="anchor: the chosen subframe's centre stays where it was (the paper); "
+                                    "centre: the next scan is centred on the site, so the site can move "
+                                    "one subframe in any direction at each decision")
     site_bound: str = param("none", choices=("none", "first-scan"),
                             doc="first-scan: sites only inside the ground the first decision's scan covered "
                                 "(the paper's laboratory runs)")
+    site_step_max: float = param(0.0, unit="subframe", min=0.0, max=100.0,
+                                 doc="a new site lies at most this many subframe pitches from the current "
+                                     "one; a scan with none that near (one moved to stay in the total field "
+                                     "of view) keeps the site (0: no limit, the paper's rules)")
+    low_alt_m: float = param(0.0, unit="m", min=0.0, max=100000.0,
+                             doc="at and below this altitude `fom_low` and `rule_low` replace `fom` and "
+                                 "`rule` (two scales: what tells rough from smooth from high up is not "
+                                 "what finds the rocks near the ground); 0: one figure of merit throughout")
+    fom_low: str = param("same", choices=("same", "digital", "lab", "gradient"),
+                         doc="figure of merit at and below `low_alt_m`")
+    rule_low: str = param("same", choices=("same", "min", "row-column"), doc="site rule at and below `low_alt_m`")
     hold_alt_m: float = param(0.0, unit="m", min=0.0, max=10000.0,
                               doc="below this altitude the site chosen is kept (scans still scored); "
                                   "0: choose down to the lock altitude")
@@ -555,16 +569,22 @@ def _scan_problem(scan: Scan, s: GuidanceState, now_us: int, params: GuidancePar
     return None
 
 
-def _score(scan: Scan, params: GuidanceParams) -> npt.NDArray[np.float64]:
+def _low(params: GuidanceParams, alt_m: float) -> bool:
+    """True below the altitude where the low-altitude figure of merit and rule take over."""
+    return params.low_alt_m > 0.0 and alt_m <= params.low_alt_m
+
+
+def _score(scan: Scan, params: GuidanceParams, alt_m: float | None = None) -> npt.NDArray[np.float64]:
     values = np.asarray(scan.subframes, dtype=np.float64)
-    if params.fom == "lab":
+    kind = params.fom
+    if alt_m is not None and _low(params, alt_m) and params.fom_low != "same":
+        kind = params.fom_low
+    if kind == "lab":
         fom = lab_ratings(values, params.lab)
+    elif kind == "gradient":
+        fom = gradient_contrast(values)
     else:
         fom = digital_foms(values, normalized=params.normalized_fom)
-        if params.fom_normalize == "mean":
-            mean = np.abs(values.mean(axis=(2, 3)))
-            floor = 1e-3 * max(float(mean.max()), 1e-12)
-            fom = fom / np.maximum(mean, floor)
     if np.any(np.isnan(fom)) or not np.any(np.isfinite(fom)):
         raise InputError("no subframe could be scored")
     return np.asarray(fom, dtype=np.float64)
@@ -718,6 +738,25 @@ def _scan_bounds(pose: CameraPose, request: ScanRequest, ground_z: float) -> tup
             float(corners[:, 1].min()), float(corners[:, 1].max()))
 
 
+def _near_site(centres: npt.NDArray[np.float64], s: GuidanceState,
+               params: GuidanceParams) -> npt.NDArray[np.bool_] | None:
+    """Which subframe sites lie within `site_step_max` pitches of the current site (None: no limit)."""
+    if params.site_step_max <= 0.0 or s.site_ne_m is None:
+        return None
+    rows, cols = centres.shape[:2]
+    steps = []
+    if cols > 1:
+        steps.append(np.hypot(*np.diff(centres, axis=1).reshape(-1, 2).T))
+    if rows > 1:
+        steps.append(np.hypot(*np.diff(centres, axis=0).reshape(-1, 2).T))
+    pitch = float(np.nanmedian(np.concatenate(steps))) if steps else math.nan
+    if not math.isfinite(pitch):
+        return None
+    d = np.hypot(centres[..., 0] - s.site_ne_m[0], centres[..., 1] - s.site_ne_m[1])
+    near: npt.NDArray[np.bool_] = np.nan_to_num(d, nan=np.inf) <= params.site_step_max * pitch * (1 + 1e-9)
+    return near
+
+
 def _inside_bound(centres: npt.NDArray[np.float64], s: GuidanceState,
                   params: GuidanceParams) -> npt.NDArray[np.bool_] | None:
     """Which subframe sites lie inside the site bound, or None when there is no bound."""
@@ -763,7 +802,7 @@ def _steer(s: GuidanceState, cyc: _Cycle, pred: ImpactPrediction, params: Guidan
 def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, pose_now: CameraPose,
             ground_z: float, pred: ImpactPrediction, params: GuidanceParams) -> GuidanceState:
     """Use a scan that passed its checks: score, choose, map, plan, and place the next scan."""
-    fom = _score(scan, params)
+    fom = _score(scan, params, altitude_m(vehicle))
     pose_exp = _exposure_pose(scan, s)
     centres = footprint_centers(pose_exp, scan.request, ground_z)
     current = s.outstanding_site_index if s.site_ne_m is not None else None
@@ -777,18 +816,27 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
             choice_fom = np.where(np.isfinite(choice_fom), choice_fom, np.inf)
             if current is not None and not reach[current]:
                 current = None
-    idx = choose(choice_fom, params.rule, current, params.hysteresis_margin)
+    rule = params.rule_low if _low(params, altitude_m(vehicle)) and params.rule_low != "same" else params.rule
+    idx = choose(choice_fom, rule, current, params.hysteresis_margin)
     if params.site_bound == "first-scan" and s.site_bound_ne_m is None:
         s = replace(s, site_bound_ne_m=_scan_bounds(pose_exp, scan.request, ground_z))
     inside = _inside_bound(centres, s, params)
     if inside is not None and not inside[idx]:
         idx = _best_inside(choice_fom, inside, current, centres, pred)
+    near = _near_site(centres, s, params)
+    keep = near is not None and not bool(near.any())
+    if near is not None and near.any() and not near[idx]:
+        idx = _best_inside(choice_fom, near, current, centres, pred)
     if current is not None and params.hold_alt_m > 0.0 and altitude_m(vehicle) <= params.hold_alt_m:
         idx = current
     cyc.foms = tuple(tuple(float(x) for x in row) for row in fom)
     s = replace(s, scans_accepted=s.scans_accepted + 1, last_scan_t_us=scan.t_exposure_us,
                 decisions=s.decisions + 1)
     cand = (float(centres[idx][0]), float(centres[idx][1]))
+    if keep and s.site_ne_m is not None:
+        # no subframe near the site: keep it, and look at it again next cycle
+        cand = s.site_ne_m
+        idx = current if current is not None else (params.grid[0] // 2, params.grid[1] // 2)
     alt = altitude_m(vehicle)
     refused: str | None = None
     if not (math.isfinite(cand[0]) and math.isfinite(cand[1])):
@@ -799,7 +847,7 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
     if refused is None:
         s = replace(s, site_index=idx, site_ne_m=cand)
         cyc.chosen = idx
-        anchor: tuple[int, int] | None = idx
+        anchor: tuple[int, int] | None = idx if params.scan_placement == "anchor" and not keep else None
     else:
         cyc.event("site_refused", f"subframe {idx} refused: {refused}", index=idx, reason=refused,
                   site_n_m=cand[0], site_e_m=cand[1])
@@ -814,9 +862,11 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
             f"alt {alt:.0f} m: site {idx[0]},{idx[1]} at N {cand[0]:.1f} E {cand[1]:.1f}, "
             f"bias {math.hypot(*v0):.1f} m/s",
             alt_m=alt, index=idx, site_n_m=cand[0], site_e_m=cand[1], foms=tuple(flat),
-            fom_kind=params.fom, rule=params.rule, pip_n_m=pred.impact_ne_m[0], pip_e_m=pred.impact_ne_m[1],
+            fom_kind=params.fom_low if _low(params, alt) and params.fom_low != "same" else params.fom,
+            rule=rule, pip_n_m=pred.impact_ne_m[0], pip_e_m=pred.impact_ne_m[1],
             time_to_go_s=pred.time_to_go_s, bias_n_mps=v0[0], bias_e_mps=v0[1],
             limited_by=plan.limited_by if plan is not None else None, request_id=scan.request.request_id,
+            centres_ne_m=tuple(float(x) for x in centres.ravel()),
         )
     if s.site_ne_m is not None:
         s = _place_request(s, cyc, vehicle, pose_now, ground_z, s.site_ne_m, anchor, True, params)

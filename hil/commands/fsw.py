@@ -22,6 +22,9 @@ def register(sub: Any) -> None:
     p.add_argument("--events", type=Path, default=None, help="append events (JSON lines) to this file")
     p.add_argument("--signing-key", default=None, metavar="HEX", help="MAVLink 2 signing key (64 hex digits)")
     p.add_argument("--max-wall-s", type=float, default=None, help="stop after this much wall time")
+    p.add_argument("--serve", action="store_true",
+                   help="fly one landing per request read from stdin (JSON lines), answering on stdout, "
+                        "keeping the process and its camera between landings (docs/campaigns.md)")
     p.set_defaults(func=run)
 
 
@@ -35,4 +38,9 @@ def run(args: argparse.Namespace) -> int:
         if len(key) != 32:
             raise UsageError(f"--signing-key: expected 32 bytes, got {len(key)}")
     config = load_config(args.config, args.overrides)
+    if args.serve:
+        from avgs_fsw.app import serve_fsw
+        from avgs_fsw.params import to_mapping
+
+        return serve_fsw(args.mavlink, args.camera, to_mapping(config), signing_key=key)
     return run_fsw(args.mavlink, args.camera, config, args.events, key, args.max_wall_s)

@@ -39,6 +39,12 @@ def register(sub: Any) -> None:
     p.add_argument("--scans", type=Path, default=None, help="save every scan served into this directory")
     p.add_argument("--report-pose", action="store_true",
                    help="put the true camera pose in every frame (a camera that knows its pose)")
+    p.add_argument("--surface-seed", type=int, default=None,
+                   help="build the surface from this seed instead of the run seed (one surface, many starts)")
+    p.add_argument("--serve", action="store_true",
+                   help="fly one landing per request read from stdin (JSON lines), answering on stdout, "
+                        "keeping the process, its camera server and its surfaces between landings "
+                        "(docs/campaigns.md)")
     p.set_defaults(func=run)
 
 
@@ -47,8 +53,18 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, overrides)
     if args.seed < 0:
         raise UsageError(f"--seed {args.seed}: must be non-negative")
-    world = World(scenario, args.seed, report_pose=args.report_pose)
+    if args.surface_seed is not None and args.surface_seed < 0:
+        raise UsageError(f"--surface-seed {args.surface_seed}: must be non-negative")
     gcs = None if args.gcs.lower() == "none" else args.gcs
+    if args.serve:
+        from sim_bridge.app import serve_sim
+
+        serve_opts = SimOptions(mavlink_url=args.mavlink, gcs_url=gcs,
+                                zenoh_listen=tuple(args.zenoh_listen or ["tcp/127.0.0.1:7447"]),
+                                vehicle_id=args.vehicle_id, lockstep=True,
+                                linger_s=0.2 if gcs is not None else 0.0)
+        return serve_sim(args.scenario, list(args.overrides), serve_opts, report_pose=args.report_pose)
+    world = World(scenario, args.seed, report_pose=args.report_pose, surface_seed=args.surface_seed)
     opts = SimOptions(mavlink_url=args.mavlink, gcs_url=gcs,
                       zenoh_listen=tuple(args.zenoh_listen or ["tcp/127.0.0.1:7447"]),
                       vehicle_id=args.vehicle_id, lockstep=args.lockstep, tlog_path=args.tlog,

@@ -1,0 +1,37 @@
+"""Fine-texture contrast: how much neighbouring samples differ, against the subframe's brightness.
+
+    FOM = (mean |g[i+1, j] - g[i, j]| + mean |g[i, j+1] - g[i, j]|) / mean g
+
+The numerator is a high-pass of the image (the paper's high band, along both
+axes instead of along the lines only); dividing by the mean level makes it an
+AC-to-DC ratio, independent of the exposure, so a dark subframe does not pass
+for a smooth one. Rocks and the small shadows they cast at a low sun are fine
+texture; albedo patches and the shading of large slopes are not, and weigh
+little. Low is smooth. Measured on `paper-lab` (docs/validation.md) it ranks
+subframes by their true safe fraction far better than the digital figure of
+merit from high altitude down.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from avgs_fsw.errors import InputError
+
+
+def gradient_contrast(subframes: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """The texture figure of merit of a scan shaped (rows, cols, lines, elements) -> (rows, cols)."""
+    values = np.asarray(subframes)
+    if values.ndim != 4 or min(values.shape[2:]) < 2:
+        raise InputError(f"subframes of shape {values.shape}: need (rows, cols, lines >= 2, elements >= 2)")
+    if not np.issubdtype(values.dtype, np.number) or np.issubdtype(values.dtype, np.complexfloating):
+        raise InputError(f"subframes of type {values.dtype}: need real numbers")
+    v = values.astype(np.float64, copy=False)
+    if not np.all(np.isfinite(v)):
+        raise InputError("subframes hold NaN or infinite values")
+    high = np.abs(np.diff(v, axis=2)).mean(axis=(2, 3)) + np.abs(np.diff(v, axis=3)).mean(axis=(2, 3))
+    level = np.abs(v.mean(axis=(2, 3)))
+    floor = 1e-6 * max(float(level.max()), 1e-12)
+    out: npt.NDArray[np.float64] = high / np.maximum(level, floor)
+    return out
