@@ -1,0 +1,227 @@
+"""Campaigns with real worker processes: paired runs, the report, kill and resume, a Dask cluster.
+
+A tiny scenario keeps it light: a 200 m rock field at 0.5 m and a descent from
+about 150 m (a dozen cycles a landing). Every landing is a real lockstep SIL
+run of `avgs sim --serve` and `avgs fsw --serve` over UDP and Zenoh.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from hil import campaign_db
+from hil.campaign import CampaignSpec, RunTask, WorkerPair, _context, run_campaign
+from hil.procs import zenoh_shm_segments
+
+TINY = """
+name = "tiny"
+description = "A small rock field and a short descent, for tests."
+
+[surface]
+preset = "rock-field"
+size_m = 200.0
+spacing_m = 0.5
+rock_abundance = 0.2
+
+[initial]
+on_contour = true
+alt_m = [130.0, 170.0]
+flight_path_angle_deg = [5.0, 15.0]
+heading_deg = [0.0, 360.0]
+aim_north_m = [-30.0, 30.0]
+aim_east_m = [-30.0, 30.0]
+
+[guidance]
+activation_alt_m = 1000.0
+"""
+
+pytestmark = pytest.mark.timeout(180)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """The scenario file, with the surface cache in the test's own directory."""
+    root = tmp_path_factory.mktemp("campaign")
+    path = root / "tiny.toml"
+    path.write_text(TINY)
+    old = os.environ.get("AVGS_CACHE_DIR")
+    os.environ["AVGS_CACHE_DIR"] = str(root / "cache")
+    before = zenoh_shm_segments()
+    try:
+        yield path
+    finally:
+        if old is None:
+            os.environ.pop("AVGS_CACHE_DIR", None)
+        else:
+            os.environ["AVGS_CACHE_DIR"] = old
+        assert zenoh_shm_segments() - before == set()
+
+
+def _children_of(pid: int) -> set[int]:
+    out = set()
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.add(int(d.name))
+    return out
+
+
+def _alive(pids: set[int]) -> set[int]:
+    alive = set()
+    for p in pids:
+        try:
+            state = (Path("/proc") / str(p) / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z":
+            alive.add(p)
+    return alive
+
+
+def _campaign_cmd(scenario: Path, out: Path, runs: int, modes: str) -> list[str]:
+    return [sys.executable, "-m", "hil", "campaign", "--scenario", str(scenario), "--runs", str(runs),
+            "--modes", modes, "--workers", "1", "--out", str(out), "--no-report", "--no-progress"]
+
+
+def test_campaign_pairs_modes_and_reports(tiny: Path, tmp_path: Path) -> None:
+    spec = CampaignSpec(str(tiny), runs=2, modes=("unguided", "guided-digital", "oracle"), seed=3)
+    result = run_campaign(spec, tmp_path / "c", workers=1, progress=False, report=True)
+    assert result.errors == 0 and result.flown == 6
+    db = sqlite3.connect(tmp_path / "c" / campaign_db.DB_NAME)
+    db.row_factory = sqlite3.Row
+    rows = [dict(r) for r in db.execute("SELECT * FROM runs ORDER BY run_index, mode")]
+    db.close()
+    assert len(rows) == 6 and {r["status"] for r in rows} == {"done"}
+    for i in range(2):
+        same = [r for r in rows if r["run_index"] == i]
+        assert {r["seed"] for r in same} == {3 + i}
+        # paired: every mode of run i starts from the same drawn initial conditions
+        for key in ("start_alt_m", "start_heading_deg", "aim_n_m", "aim_e_m", "start_n_m", "start_e_m"):
+            assert len({r[key] for r in same}) == 1, key
+        assert all(r["end"] == "touchdown" and r["td_n_m"] is not None for r in same)
+        assert all(r["pip100_alt_m"] is not None and r["pip100_alt_m"] <= 100.0 for r in same)
+        unguided = next(r for r in same if r["mode"] == "unguided")
+        assert unguided["divert_m"] < 5.0  # it lands where it was aimed
+        assert unguided["decisions"] > 0  # it observes, it does not steer
+    assert all(r["verdict"] == "safe" for r in rows if r["mode"] == "oracle")
+    summary = json.loads((tmp_path / "c" / "summary.json").read_text())
+    for mode in spec.modes:
+        for key in ("runs", "safe", "rate", "ci_low", "ci_high", "extra_propellant_kg_median",
+                    "extra_propellant_kg_max"):
+            assert key in summary[mode]
+        assert summary[mode]["runs"] == 2
+    assert summary["oracle"]["rate"] == 1.0 and summary["oracle"]["extra_propellant_kg_max"] is not None
+    page = (tmp_path / "c" / "report.html").read_text()
+    assert page.count("data:image/png;base64,") >= 4 and "Wilson" in page and "oracle" in page
+    for png in ("rates.png", "sites.png", "propellant.png", "divert.png"):
+        assert (tmp_path / "c" / png).stat().st_size > 5000
+    # nothing more to do: the same campaign again flies no run and keeps the rows
+    again = run_campaign(spec, tmp_path / "c", workers=1, progress=False, report=False)
+    assert again.flown == 0
+
+
+def test_killed_campaign_resumes_to_the_same_database(tiny: Path, tmp_path: Path) -> None:
+    modes = "unguided,guided-digital"
+    ref = subprocess.run(_campaign_cmd(tiny, tmp_path / "ref", 2, modes), capture_output=True, text=True,
+                         timeout=150)
+    assert ref.returncode == 0, ref.stderr[-2000:]
+    assert "guided-digital" in ref.stdout
+
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(_campaign_cmd(tiny, out, 2, modes), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    db_path = out / campaign_db.DB_NAME
+    deadline = time.monotonic() + 120.0
+    done = 0
+    children: set[int] = set()
+    while time.monotonic() < deadline and proc.poll() is None:
+        children |= _children_of(proc.pid)
+        if db_path.is_file():
+            with sqlite3.connect(db_path, timeout=10) as db:
+                try:
+                    done = db.execute("SELECT COUNT(*) FROM runs WHERE status = 'done'").fetchone()[0]
+                except sqlite3.OperationalError:
+                    done = 0
+            if done >= 1:
+                break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the campaign ended before it could be killed"
+    assert 1 <= done < 4
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=10)
+    # its worker processes do not outlive it
+    deadline = time.monotonic() + 30.0
+    while _alive(children) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(children)
+
+    resumed = subprocess.run(_campaign_cmd(tiny, out, 2, modes), capture_output=True, text=True, timeout=150)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+
+    def rows(d: Path) -> list[tuple]:
+        with sqlite3.connect(d / campaign_db.DB_NAME) as db:
+            db.row_factory = sqlite3.Row
+            return campaign_db.comparable([dict(r) for r in db.execute("SELECT * FROM runs")])
+
+    a, b = rows(tmp_path / "ref"), rows(out)
+    assert len(a) == 4 and a == b
+    with sqlite3.connect(out / campaign_db.DB_NAME) as db:
+        sessions = db.execute("SELECT runs FROM sessions").fetchall()
+    assert sum(n for (n,) in sessions) == 4 - done  # the resumed session flew only what was missing
+
+
+def test_runs_do_not_depend_on_what_the_worker_flew_before(tiny: Path, tmp_path: Path) -> None:
+    spec = CampaignSpec(str(tiny), runs=2, modes=("guided", "oracle"), seed=11)
+    ctx = _context(spec, tmp_path, False)
+
+    def key(raw: dict) -> str:
+        rec = {k: v for k, v in raw["record"].items() if k not in ("wall_time_s", "setup_s")}
+        return json.dumps([rec, raw["fsw"]["summary"], raw["fsw"]["observed"]], sort_keys=True)
+
+    first = RunTask(1, "guided", 12, 11)
+    with WorkerPair(spec, tmp_path / "workers", "a") as pair:
+        fresh = key(pair.fly(first, ctx.config_for(first)))
+    with WorkerPair(spec, tmp_path / "workers", "b") as pair:
+        other = RunTask(0, "oracle", 11, 11)
+        pair.fly(other, ctx.config_for(other))
+        pair.fly(RunTask(0, "guided", 11, 11), ctx.config_for(first))
+        tenth = key(pair.fly(first, ctx.config_for(first)))
+    assert fresh == tenth
+
+
+def test_campaign_on_a_local_dask_cluster(tiny: Path, tmp_path: Path) -> None:
+    distributed = pytest.importorskip("distributed")
+    spec = CampaignSpec(str(tiny), runs=2, modes=("unguided", "oracle"), seed=3)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        result = run_campaign(spec, tmp_path / "dask", cluster=cluster.scheduler_address, progress=False,
+                              report=False, chunk_size=2)
+    assert result.errors == 0 and result.flown == 4
+    # the same rows as a local campaign of the same spec would give (compare with a local run of one mode)
+    local = run_campaign(CampaignSpec(str(tiny), runs=2, modes=("unguided",), seed=3), tmp_path / "local",
+                         workers=1, progress=False, report=False)
+    assert local.flown == 2
+
+    def rows(d: Path, mode: str) -> list[tuple]:
+        with sqlite3.connect(d / campaign_db.DB_NAME) as db:
+            db.row_factory = sqlite3.Row
+            return campaign_db.comparable([dict(r) for r in db.execute("SELECT * FROM runs WHERE mode = ?",
+                                                                         (mode,))])
+
+    assert rows(tmp_path / "dask", "unguided") == rows(tmp_path / "local", "unguided")
+    summary = json.loads((tmp_path / "dask" / "summary.json").read_text())
+    assert summary["oracle"]["runs"] == 2 and summary["_throughput"]["landings"] == 4
