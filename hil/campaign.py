@@ -62,18 +62,7 @@ CAMPAIGN_MODES: dict[str, dict[str, Any]] = {
     "guided-lab": dict(SIL_MODES["guided-lab"]),
     "guided-digital": dict(SIL_MODES["guided-digital"]),
     "oracle": {"steer": True},
-    # this project's best (docs/validation.md says what each setting is worth, measured on the same runs)
-    "guided": {**SIL_MODES["guided"], **{
-        "fom": "gradient",             # fine-texture contrast over the mean level (avgs_fsw.core.texture)
-        "rule": "min",                 # the lowest subframe: with a figure of merit that ranks well, the best
-        "scan_placement": "centre",    # the next scan centred on the site: it can move any way, one subframe
-        "site_step_max": 1.5,          # at most to a neighbouring subframe; a scan moved off the site keeps it
-        "hysteresis_margin": 0.1,      # another site must be 10 % smoother to take over
-        "reachability": True,          # only subframes the vehicle can still reach
-        "low_alt_m": 300.0,            # two scales: below 300 m, where rocks are resolved, ...
-        "fom_low": "digital",          # ... the digital figure of merit finds them better
-        "rule_low": "min",
-    }},
+    "guided": dict(SIL_MODES["guided"]),  # this project's best: see hil.sil.MODES
 }
 DEFAULT_MODES = ("unguided", "guided-lab", "guided-digital", "oracle", "guided")
 

@@ -43,7 +43,18 @@ MODES: dict[str, dict[str, Any]] = {
     "unguided": {"steer": False},
     "guided-digital": {"fom": "digital", "rule": "row-column", "hysteresis_margin": 0.0},
     "guided-lab": {"fom": "lab", "rule": "min", "hysteresis_margin": 0.0},
-    "guided": {"fom": "digital", "rule": "row-column", "hysteresis_margin": 0.1, "reachability": True},
+    # this project's best (docs/validation.md says what each setting is worth, measured on the same runs)
+    "guided": {
+        "fom": "gradient",             # fine-texture contrast over the mean level (avgs_fsw.core.texture)
+        "rule": "min",                 # the lowest subframe: with a figure of merit that ranks well, the best
+        "scan_placement": "centre",    # the next scan centred on the site: it can move any way, one subframe
+        "site_step_max": 1.5,          # at most to a neighbouring subframe; a scan moved off the site keeps it
+        "hysteresis_margin": 0.1,      # another site must be 10 % smoother to take over
+        "reachability": True,          # only subframes the vehicle can still reach
+        "low_alt_m": 300.0,            # two scales: below 300 m, where rocks are resolved, ...
+        "fom_low": "digital",          # ... the digital figure of merit finds them better
+        "rule_low": "min",
+    },
 }
 
 
@@ -184,7 +195,10 @@ def run_sil(opts: SilOptions, progress: Callable[[str, bool], None] | None = Non
     out.mkdir(parents=True, exist_ok=True)
     fsw_toml = out / "fsw.toml"
     fsw_toml.write_text(to_toml({"guidance": guidance,
-                                 "executive": {"cycle_s": scenario.run.cycle_s}}))
+                                 "executive": {"cycle_s": scenario.run.cycle_s,
+                                               # lockstep: a slow frame on a loaded machine costs only
+                                               # waiting, never a different landing
+                                               **({"scan_timeout_s": 10.0} if opts.lockstep else {})}}))
     load_config(fsw_toml)  # refuse a bad [guidance] table before starting anything
     (out / "scenario.json").write_text(json.dumps(
         {"scenario": scenario.to_mapping(), "seed": opts.seed, "mode": opts.mode,
