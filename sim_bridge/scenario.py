@@ -176,6 +176,8 @@ def _ranges(table: Mapping[str, Any]) -> dict[str, Any]:
     for k, v in table.items():
         if isinstance(v, (int, float)) and not isinstance(v, bool):
             out[k] = [v, v]
+        elif isinstance(v, str) and "," not in v and v.strip().lower() not in ("true", "false"):
+            out[k] = [v, v]  # `--set initial.alt_m=500` fixes the value
     return out
 
 

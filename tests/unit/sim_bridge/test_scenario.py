@@ -85,3 +85,10 @@ def test_surface_seed_is_its_own() -> None:
     assert free.surface_seed == 7
     with pytest.raises(ScenarioError, match="surface.seed: expected a non-negative integer"):
         load_scenario("paper-lab", {"surface": {"seed": "-2"}})
+
+
+def test_a_range_set_from_the_command_line_as_one_value_fixes_it() -> None:
+    sc = load_scenario("paper-lab", {"initial": {"alt_m": "500", "heading_deg": "10,20", "on_contour": "true"}})
+    assert sc.initial.alt_m == (500.0, 500.0)
+    assert sc.initial.heading_deg == (10.0, 20.0)
+    assert sc.initial.on_contour is True
