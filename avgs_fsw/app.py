@@ -41,7 +41,7 @@ from avgs_fsw.errors import AvgsError, ParamError
 from avgs_fsw.executive import Executive, ExecutiveParams, open_events
 from avgs_fsw.link.mavlink import FswLink, FswLinkParams
 from avgs_fsw.oracle import HazardOracle, OracleParams
-from avgs_fsw.params import from_mapping, param, parse_overrides
+from avgs_fsw.params import from_mapping, merge_mappings, param, parse_overrides
 
 log = logging.getLogger(__name__)
 
@@ -55,16 +55,6 @@ class FswConfig:
     link: FswLinkParams = param(FswLinkParams(), doc="MAVLink identities and rates")
     oracle: OracleParams = param(OracleParams(), doc="a site designator that knows the hazard map "
                                                      "(campaign upper bound; off unless oracle.mask is set)")
-
-
-def _merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for k, v in extra.items():
-        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
-            out[k] = _merge(dict(out[k]), v)
-        else:
-            out[k] = v
-    return out
 
 
 def load_config(path: Path | None = None, overrides: Iterable[str] = ()) -> FswConfig:
@@ -81,7 +71,7 @@ def load_config(path: Path | None = None, overrides: Iterable[str] = ()) -> FswC
         except tomllib.TOMLDecodeError as exc:
             raise ParamError(f"{path}: not valid TOML: {exc}") from None
         where = str(path)
-    data = _merge(data, parse_overrides(overrides))
+    data = merge_mappings(data, parse_overrides(overrides))
     return from_mapping(FswConfig, data, where=where)
 
 
@@ -264,7 +254,7 @@ def _serve_one(req: Mapping[str, Any], mavlink_url: str, camera: Any, base: dict
         extra = req.get("config") or {}
         if not isinstance(extra, Mapping):
             raise ParamError("config: must be an object of tables")
-        config = from_mapping(FswConfig, _merge(base, extra), where=f"run {rid}")
+        config = from_mapping(FswConfig, merge_mappings(base, extra), where=f"run {rid}")
         designator: HazardOracle | None = None
         if config.oracle.mask:
             key = (config.oracle.mask, config.oracle.margin_m, config.oracle.reach_fraction)

@@ -212,11 +212,12 @@ def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
     return out
 
 
-def _merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
+def merge_mappings(base: Mapping[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
+    """`base` with `extra` laid over it, tables merged key by key (neither is changed)."""
     out = dict(base)
     for k, v in extra.items():
-        if isinstance(v, Mapping) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = merge_mappings(out[k], v)
         else:
             out[k] = v
     return out
@@ -226,7 +227,7 @@ def with_overrides(obj: T, overrides: Mapping[str, Any] | Iterable[str], *, wher
     """A copy of `obj` with overrides applied (a mapping, or `key=value` strings), checked."""
     if not isinstance(overrides, Mapping):
         overrides = parse_overrides(overrides)
-    merged = _merge(to_mapping(obj), overrides)
+    merged = merge_mappings(to_mapping(obj), overrides)
     return from_mapping(type(obj), merged, where=where)
 
 

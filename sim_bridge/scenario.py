@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from avgs_fsw.errors import ParamError
-from avgs_fsw.params import from_mapping, param, to_mapping
+from avgs_fsw.params import from_mapping, merge_mappings, param, to_mapping
 from sim_bridge.camera.params import CameraParams, GimbalParams
 from sim_bridge.errors import SimError
 from sim_bridge.lander import LanderParams, NavParams, TouchdownLimits
@@ -252,18 +252,8 @@ def load_scenario(name_or_path: str | Path, overrides: Mapping[str, Any] | None 
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
     if overrides:
-        data = _merge(data, overrides)
+        data = merge_mappings(data, overrides)
     return scenario_from_mapping(data, source)
-
-
-def _merge(base: Mapping[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for k, v in extra.items():
-        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = v
-    return out
 
 
 @dataclass(frozen=True, slots=True)
