@@ -19,6 +19,11 @@ falls back: no steering on stale data). If the position stops while other
 vehicle messages carry the clock on, the cycle at the boundary still runs, on
 the old state, and the guidance falls back for the same reason. Frames the
 camera driver refuses are counted and reported as `scan_rejected` events.
+
+Two optional hooks: a `designator` (avgs_fsw.oracle) that designates the site
+from outside the camera, passed to the step as `designated_site_ne_m`; and
+`on_cycle`, called after every cycle with its state and commands (what a
+campaign records: the PIP at 100 m, the first decision, the site changes).
 """
 
 from __future__ import annotations

@@ -237,9 +237,14 @@ class WorkerError(HilError):
 
 
 def _die_with_parent() -> None:
-    """In the child before exec: get SIGTERM when the process that started it goes away."""
+    """In the child before exec: be killed when the process that started it goes away.
+
+    SIGKILL, not SIGTERM: an orphaned worker may be blocked in a lockstep wait or a
+    camera query and would linger; it holds nothing the campaign needs (the parent
+    commits every run to the database), so nothing recorded is lost.
+    """
     with contextlib.suppress(Exception):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
 class _Proc:
