@@ -18,15 +18,9 @@ from avgs_fsw.params import param
 G0_MPS2 = 9.80665
 """Standard gravity, for the specific impulse."""
 
-CALIBRATED_CONTOUR = DescentContour(
-    top_speed_mps=60.0,
-    decel_mps2=3.25,
-    const_velocity_alt_m=15.0,
-    const_speed_mps=2.4,
-    speed_gain_per_s=1.0,
-    gravity_mps2=MARS_G_MPS2,
-)
-"""The velocity-altitude contour the simulated autopilot flies by default."""
+CALIBRATED_CONTOUR = DescentContour()
+"""The velocity-altitude contour the simulated autopilot flies by default: DescentContour's own
+defaults are the calibrated values (40 s, 57.4 kg from ignition), shared with the flight software."""
 
 
 @dataclass(frozen=True, slots=True)
