@@ -140,8 +140,7 @@ class World:
     """A scenario's world for one seed: surface, lander, gimbal and camera.
 
     The surface is built from `surface_seed` (default: the scenario's `surface.seed`, else the
-    run seed); `scene`
-    passes one already built for it (what `serve_sim` keeps between runs).
+    run seed); `scene` passes one already built for it (what `serve_sim` keeps between runs).
     """
 
     def __init__(self, scenario: Scenario, seed: int, *, report_pose: bool = False,
