@@ -47,11 +47,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
-from avgs_fsw.core.rotation import quat_conjugate, rotate
+from avgs_fsw.core.rotation import quat_conjugate, quat_to_euler, rotate
 from avgs_fsw.core.scan import Scan, ScanRequest
 from avgs_fsw.core.vehicle import VehicleState
 from sim_bridge.camera.gimbal import GimbalCommand, GimbalState, camera_attitude, step_gimbal
+from sim_bridge.camera.params import GimbalParams
 from sim_bridge.camera.radiance_map import RadianceMap
 from sim_bridge.camera.render import take_scan
 from sim_bridge.camera_server import CameraServer, CameraServerOptions, info_from_camera_params
@@ -136,6 +138,32 @@ def build_scene(scenario: Scenario, surface_seed: int) -> RadianceMap:
     return RadianceMap.build(surface, radiance)
 
 
+def _nearest_angles(boresight_body: npt.ArrayLike, now: GimbalState, params: GimbalParams) -> GimbalCommand:
+    """Gimbal angles that put the boresight along a body-frame direction, nearest the gimbal's angles now.
+
+    A pitch/yaw gimbal reaches a direction two ways, (pitch, yaw) and
+    (-pitch, yaw + 180 deg); near the nadir the two differ by a half turn of yaw.
+    The one within the limits that the gimbal reaches soonest (the larger of the
+    two axis moves, yaw taken the way the limits allow) is commanded.
+    """
+    b = np.asarray(boresight_body, dtype=np.float64)
+    pitch = math.atan2(math.hypot(b[0], b[1]), b[2])
+    yaw = math.atan2(b[1], b[0])
+    lo_p, hi_p = math.radians(params.pitch_min_deg), math.radians(params.pitch_max_deg)
+    lo_y, hi_y = math.radians(params.yaw_min_deg), math.radians(params.yaw_max_deg)
+    best: tuple[float, float, float] | None = None
+    for p, y0 in ((pitch, yaw), (-pitch, yaw + math.pi)):
+        for y in (y0 - 2 * math.pi, y0, y0 + 2 * math.pi):
+            if not (lo_p - 1e-9 <= p <= hi_p + 1e-9 and lo_y - 1e-9 <= y <= hi_y + 1e-9):
+                continue
+            cost = max(abs(p - now.pitch_rad), abs(y - now.yaw_rad))
+            if best is None or cost < best[0]:
+                best = (cost, p, y)
+    if best is None:  # out of reach either way: the first solution, clipped by the gimbal
+        return GimbalCommand(pitch, yaw)
+    return GimbalCommand(best[1], best[2])
+
+
 class World:
     """A scenario's world for one seed: surface, lander, gimbal and camera.
 
@@ -164,6 +192,7 @@ class World:
         self.lander = Lander(scenario.lander, self.surface.height_at, self.rng["wind"], state=state)
         self.gimbal = GimbalState()
         self.gimbal_cmd: GimbalCommand | None = None
+        self.gimbal_target: tuple[float, float, bool] | None = None  # earth-frame pointing held
         self.frame_counter = 0
         self.report_pose = report_pose
         self.lock = threading.Lock()
@@ -188,12 +217,28 @@ class World:
         vs = to_vehicle_state(sol)
         return dataclasses.replace(vs, gimbal_q_wxyz=self.camera_q(vs.att_q_wxyz))
 
-    def point_gimbal(self, pitch_rad: float, yaw_rad: float) -> None:
-        """An earth-frame pitch (down negative, MAVLink) and yaw (from north) as gimbal angles."""
+    def point_gimbal(self, pitch_rad: float, yaw_rad: float, yaw_in_earth_frame: bool = True) -> None:
+        """Hold the boresight at an earth-frame pitch (down negative, MAVLink) and a yaw.
+
+        The gimbal manager stabilises: the pointing is held in the earth frame (yaw
+        from north; from the nose when not `yaw_in_earth_frame`, the vehicle-frame yaw
+        of the gimbal protocol), and the gimbal angles that give it are worked out
+        again from the body attitude at every integration step, so the camera keeps
+        looking where it was told while the lander tilts under it.
+        """
+        self.gimbal_target = (pitch_rad, yaw_rad, yaw_in_earth_frame)
+        self._stabilise_gimbal()
+
+    def _stabilise_gimbal(self) -> None:
+        if self.gimbal_target is None:
+            return
+        pitch_rad, yaw_rad, earth = self.gimbal_target
+        if not earth:
+            yaw_rad += quat_to_euler(self.lander.state.q_wxyz)[2]
         boresight_ned = np.array([math.cos(pitch_rad) * math.cos(yaw_rad),
                                   math.cos(pitch_rad) * math.sin(yaw_rad), -math.sin(pitch_rad)])
         b = rotate(quat_conjugate(self.lander.state.q_wxyz), boresight_ned)
-        self.gimbal_cmd = GimbalCommand(math.atan2(math.hypot(b[0], b[1]), b[2]), math.atan2(b[1], b[0]))
+        self.gimbal_cmd = _nearest_angles(b, self.gimbal, self.scenario.gimbal)
 
     def advance_to(self, t_s: float, bias_ne_mps: tuple[float, float] | None, step_s: float) -> None:
         """Integrate to `t_s` in steps of at most `step_s`, recording the trajectory.
@@ -210,6 +255,7 @@ class World:
             t_next = min(self.lander.state.t_s + step_s, t_s)
             dt = t_next - self.lander.state.t_s
             with self.lock:
+                self._stabilise_gimbal()
                 self.lander.advance_to(t_next, bias_ne_mps)
                 self.gimbal = step_gimbal(self.gimbal, dt, self.gimbal_cmd, self.scenario.gimbal)
             self._record()
@@ -406,7 +452,7 @@ def _bias(world: World, link: VehicleLink, sc: Scenario) -> tuple[float, float] 
 def _apply_commands(world: World, link: VehicleLink) -> None:
     g = link.commands.gimbal
     if g is not None:
-        world.point_gimbal(g.pitch_rad, g.yaw_rad)
+        world.point_gimbal(g.pitch_rad, g.yaw_rad, g.yaw_in_earth_frame)
 
 
 def _fuel(world: World) -> float:

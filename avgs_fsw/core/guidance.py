@@ -432,13 +432,15 @@ def _clamp_to_tfv(req: ScanRequest, params: GuidanceParams) -> ScanRequest:
 def _place_request(s: GuidanceState, cyc: _Cycle, vehicle: VehicleState, pose: CameraPose,
                    ground_z: float, target: tuple[float, float], anchor_index: tuple[int, int] | None,
                    site_known: bool, params: GuidanceParams, *, reuse_id: int | None = None,
-                   lead_s: float | None = None) -> GuidanceState:
+                   lead_s: float | None = None, repoint: bool = True) -> GuidanceState:
     """Place the next scan and record it as outstanding.
 
     Tries, in order: the anchoring rule (subframe `anchor_index` on `target`), then a
     scan centred on `target`. A placement whose centre lies outside the total field
     of view is refused; if none fits, the last is pulled in to the edge of the TFV.
-    With `point_gimbal`, the camera is first pointed at the scan's ground centre.
+    With `point_gimbal` and `repoint`, the camera is first pointed at the scan's
+    ground centre; without `repoint` the scan is placed electronically for `pose`
+    (the camera as it points now).
     """
     half = half_width_tan_for(params.sfv_full_deg)
     rid = s.next_request_id if reuse_id is None else reuse_id
@@ -468,7 +470,7 @@ def _place_request(s: GuidanceState, cyc: _Cycle, vehicle: VehicleState, pose: C
     for idx, site_idx in options:
         try:
             req = make(pose, idx)
-            if params.point_gimbal:
+            if params.point_gimbal and repoint:
                 centre = ray_to_ground(pose, req.center_tan[0], req.center_tan[1], ground_z)
                 aim = centre if centre is not None else target
                 pitch, yaw = pointing_deg(pose.pos_ned_m, (aim[0], aim[1], ground_z), s.gimbal_yaw_deg)
@@ -479,7 +481,7 @@ def _place_request(s: GuidanceState, cyc: _Cycle, vehicle: VehicleState, pose: C
             cyc.event("request", f"scan placement refused: {exc}", reason=str(exc))
             continue
         last = (req, site_idx)
-        if params.point_gimbal or _off_axis_ok(req.center_tan, params):
+        if (params.point_gimbal and repoint) or _off_axis_ok(req.center_tan, params):
             chosen = last
             break
     if chosen is None:
@@ -515,18 +517,20 @@ def place_for_exposure(state: GuidanceState, vehicle: VehicleState | None, now_u
     metres off its anchor. Calling this right before the exposure, with the
     vehicle state of that instant, keeps the anchoring rule exact. The request
     keeps its id (the scan still answers it) and its time (for the timeout).
-    With no fresh state, no outstanding request, or a gimbal to point, the
-    request is returned unchanged.
+    With a pointed gimbal (`point_gimbal`) the gimbal is not pointed again: the
+    scan is placed electronically for the camera's attitude as the gimbal
+    reports it, which takes up what the gimbal has not yet followed.
+    With no fresh state or no outstanding request, the request is returned unchanged.
     """
     out = state.outstanding
-    if (out is None or vehicle is None or params.point_gimbal or state.outstanding_target_ne_m is None
+    if (out is None or vehicle is None or state.outstanding_target_ne_m is None
             or _stale_reason(vehicle, now_us, params) is not None):
         return state, out, ()
     cyc = _Cycle(now_us)
     pose = camera_pose(vehicle, params)
     s = _place_request(state, cyc, vehicle, pose, ground_z_ned_m(vehicle), state.outstanding_target_ne_m,
                        state.outstanding_anchor_index, state.outstanding_site_known, params,
-                       reuse_id=out.request_id, lead_s=0.0)
+                       reuse_id=out.request_id, lead_s=0.0, repoint=False)
     if s.outstanding is None:  # cannot be placed from here: keep the one placed last cycle
         return state, out, tuple(cyc.events)
     s = replace(s, outstanding_t_us=state.outstanding_t_us,

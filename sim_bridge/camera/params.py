@@ -89,7 +89,7 @@ class GimbalParams:
 
     locked: bool = param(False, doc="camera fixed to the body at the mount attitude; commands ignored")
     max_rate_dps: float = param(60.0, unit="deg/s", min=0.0, doc="slew rate limit of each axis")
-    pitch_min_deg: float = param(-45.0, unit="deg", min=-180.0, max=180.0,
+    pitch_min_deg: float = param(-90.0, unit="deg", min=-180.0, max=180.0,
                                  doc="lowest pitch (negative: boresight swings aft of nadir)")
     pitch_max_deg: float = param(90.0, unit="deg", min=-180.0, max=180.0,
                                  doc="highest pitch (90: looking forward, level)")

@@ -572,6 +572,26 @@ def test_place_for_exposure_keeps_the_anchor_under_a_tilted_moved_camera() -> No
     assert same == nxt and s3 == s
 
 
+def test_place_for_exposure_with_a_pointed_gimbal_takes_up_what_the_gimbal_has_not_followed() -> None:
+    """A pointed gimbal is not pointed again at exposure: the scan is placed for where it looks."""
+    from avgs_fsw.core.guidance import place_for_exposure
+
+    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, point_gimbal=True)
+    veh = vehicle(0.0, 600.0, vel=(20.0, 10.0, 55.0))
+    s, cmd, _ = run(initial_state(), 0.0, veh, params=params)
+    assert cmd.gimbal_pitch_yaw_deg is not None and cmd.scan_request is not None
+    pitch, yaw = cmd.gimbal_pitch_yaw_deg
+    # at exposure the gimbal is still 3 deg short in pitch and 2 deg off in yaw
+    lagging = pitch_yaw_quat(pitch + 3.0, yaw - 2.0)
+    later = dataclasses.replace(veh, t_us=S // 2, gimbal_q_wxyz=lagging)
+    s2, again, _ = place_for_exposure(s, later, S // 2, params)
+    assert again is not None and again.request_id == cmd.scan_request.request_id
+    assert again.center_tan != pytest.approx(cmd.scan_request.center_tan, abs=1e-3)
+    got = ray_to_ground(CameraPose(veh.pos_ned_m, lagging), again.center_tan[0], again.center_tan[1], 0.0)
+    assert got == pytest.approx(cmd.pip_ne_m, abs=1e-6)
+    assert s2.gimbal_yaw_deg == s.gimbal_yaw_deg  # no new pointing
+
+
 def test_response_aware_plan_achieves_the_displacement_through_the_vehicle_lag() -> None:
     """Sized for the modelled vehicle, the plan's flown displacement is the one asked for."""
     from avgs_fsw.core.guidance import achieved_displacement
