@@ -42,11 +42,13 @@ from avgs_fsw.core.geometry import (
     ground_to_tan,
     half_width_tan_for,
     ray_to_ground,
+    rays_to_ground,
 )
 from avgs_fsw.core.impact import ImpactPrediction, bias_free_velocity, predict_impact
 from avgs_fsw.core.labrating import LabRatingParams, lab_ratings
 from avgs_fsw.core.rotation import NADIR_NORTH_UP_Q, Quat, matrix_to_quat, quat_multiply
 from avgs_fsw.core.scan import SCAN_FORMAT_VERSION, Scan, ScanRequest
+from avgs_fsw.core.spot import best_spot, level_penalty, spot_map, window_samples_for
 from avgs_fsw.core.steering import (
     BiasPlan,
     SteeringLimits,
@@ -149,6 +151,17 @@ class GuidanceParams:
     hold_alt_m: float = param(0.0, unit="m", min=0.0, max=10000.0,
                               doc="below this altitude the site chosen is kept (scans still scored); "
                                   "0: choose down to the lock altitude")
+    spot_alt_m: float = param(0.0, unit="m", min=0.0, max=10000.0,
+                              doc="at and below this altitude the site is the smoothest footprint-sized "
+                                  "window of the whole scan the vehicle can reach, not a subframe centre "
+                                  "(avgs_fsw.core.spot); 0: subframe centres down to the lock altitude")
+    spot_level_weight: float = param(0.0, unit="1", min=0.0, max=100.0,
+                                     doc="below `spot_alt_m`, add this times a window's brightness "
+                                         "departure from the scan's median window (slopes and shadows) "
+                                         "to its texture score")
+    spot_window_m: float = param(4.0, unit="m", min=0.1, max=1000.0,
+                                 doc="width on the ground of the windows scored below `spot_alt_m` "
+                                     "(the lander's footprint and a margin)")
     response_aware_steering: bool = param(True, doc="size each bias plan for the displacement the vehicle "
                                                    "will achieve (its lag, rate limit and envelope, from the "
                                                    "bias already applied), not for the ideal v0 T / 2")
@@ -733,6 +746,81 @@ def reachable(s: GuidanceState, centres: npt.NDArray[np.float64], pred: ImpactPr
     return out
 
 
+def reach_mask(s: GuidanceState, points_ne_m: npt.ArrayLike, pred: ImpactPrediction, params: GuidanceParams,
+               tolerance_m: float, directions: int = 16) -> npt.NDArray[np.bool_]:
+    """Which ground points (..., 2) the vehicle can still reach to within `tolerance_m`.
+
+    As `reachable`, for many points: the furthest the vehicle gets along each of
+    `directions` headings from where it drifts to is worked out once, and a
+    point is reachable if its distance from there is within that reach
+    (interpolated between headings) and the tolerance.
+    """
+    pts = np.asarray(points_ne_m, dtype=np.float64)
+    t_go = pred.time_to_cv_s
+    free = achieved_displacement(s.bias_est_ne_mps, (0.0, 0.0), t_go, pred, params)
+    base = (pred.impact_ne_m[0] + free[0], pred.impact_ne_m[1] + free[1])
+    dn, de = pts[..., 0] - base[0], pts[..., 1] - base[1]
+    dist = np.hypot(dn, de)
+    cap = min(params.steering.max_bias_speed_mps, params.steering.max_bias_accel_mps2 * max(t_go, 0.0))
+    if cap <= 0.0 or t_go <= params.steering.min_time_to_go_s:
+        out0: npt.NDArray[np.bool_] = np.nan_to_num(dist, nan=np.inf) <= tolerance_m
+        return out0
+    angles = np.arange(directions + 1) * (2.0 * math.pi / directions)
+    along = np.empty(directions + 1)
+    for k, a in enumerate(angles[:-1]):
+        u = (math.cos(a), math.sin(a))
+        got = achieved_displacement(s.bias_est_ne_mps, (u[0] * cap, u[1] * cap), t_go, pred, params)
+        along[k] = max((got[0] - free[0]) * u[0] + (got[1] - free[1]) * u[1], 0.0)
+    along[-1] = along[0]
+    reach = np.interp(np.mod(np.arctan2(de, dn), 2.0 * math.pi), angles, along)
+    out: npt.NDArray[np.bool_] = np.nan_to_num(dist, nan=np.inf) <= reach + tolerance_m
+    return out
+
+
+def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float, pred: ImpactPrediction,
+                 params: GuidanceParams) -> tuple[tuple[float, float], tuple[int, int], float] | None:
+    """The smoothest reachable footprint window of the scan: (ground point, subframe holding it, score).
+
+    None: no window can be placed or reached, or none beats the current site by
+    the hysteresis margin (the site is then kept).
+    """
+    req = scan.request
+    h = req.half_width_tan
+    cu, cv = req.center_tan
+    edges = rays_to_ground(pose, np.array([[cu - h, cv], [cu + h, cv]]), ground_z)
+    if not np.all(np.isfinite(edges)):
+        return None
+    width_m = float(np.hypot(*(edges[1] - edges[0])))
+    across = req.grid[1] * req.samples[1]
+    win = window_samples_for(params.spot_window_m, width_m, across)
+    if win >= min(req.grid[0] * req.samples[0], across):
+        return None  # the scan is no larger than one footprint
+    sm = spot_map(scan.subframes, req, win)
+    score = sm.score
+    if params.spot_level_weight > 0.0:
+        score = score + params.spot_level_weight * level_penalty(sm.level)
+    ground = rays_to_ground(pose, sm.center_tan, ground_z)
+    allowed = np.isfinite(ground[..., 0])
+    if params.reachability:
+        allowed &= reach_mask(s, ground, pred, params, tolerance_m=0.25 * params.spot_window_m)
+    current: float | None = None
+    if s.site_ne_m is not None:
+        d = np.hypot(ground[..., 0] - s.site_ne_m[0], ground[..., 1] - s.site_ne_m[1])
+        d = np.nan_to_num(d, nan=np.inf)
+        k = np.unravel_index(int(np.argmin(d)), d.shape)
+        still = not params.reachability or bool(allowed[k])
+        if float(d[k]) <= 0.5 * params.spot_window_m and still:
+            current = float(score[k])
+    pick = best_spot(score, allowed, current, params.hysteresis_margin)
+    if pick is None:
+        return None
+    uv = sm.center_tan[pick]
+    rows, cols = req.grid
+    col = int(min(max((uv[0] - (cu - h)) / (2 * h) * cols, 0), cols - 1))
+    row = int(min(max((uv[1] - (cv - h)) / (2 * h) * rows, 0), rows - 1))
+    return (float(ground[pick][0]), float(ground[pick][1])), (row, col), float(score[pick])
+
+
 def _scan_bounds(pose: CameraPose, request: ScanRequest, ground_z: float) -> tuple[float, float, float, float] | None:
     """The north/east box of the ground a scan covers, or None if a corner ray misses the ground."""
     corners = footprints(pose, request, ground_z).reshape(-1, 2)
@@ -837,6 +925,15 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
     s = replace(s, scans_accepted=s.scans_accepted + 1, last_scan_t_us=scan.t_exposure_us,
                 decisions=s.decisions + 1)
     cand = (float(centres[idx][0]), float(centres[idx][1]))
+    spot = params.spot_alt_m > 0.0 and altitude_m(vehicle) <= params.spot_alt_m and s.site_ne_m is not None
+    if spot:
+        got = _spot_choice(s, scan, pose_exp, ground_z, pred, params)
+        if got is not None:
+            cand, idx, _ = got
+        elif s.site_ne_m is not None:
+            cand = s.site_ne_m  # nothing reachable beats it: keep the site
+            idx = current if current is not None else (params.grid[0] // 2, params.grid[1] // 2)
+        keep = False
     if keep and s.site_ne_m is not None:
         # no subframe near the site: keep it, and look at it again next cycle
         cand = s.site_ne_m

@@ -1,0 +1,145 @@
+"""Footprint-scale site choice: the smoothest lander-sized patch of a scan.
+
+Near the ground the 3 x 3 subframes of a scan are a few metres across and the
+rocks that matter are resolved, but a subframe's centre is still only one of
+nine places to land, and on rough ground the safe patches between the rocks
+are smaller than a subframe pitch and seldom at a centre. This module looks at
+the whole scan as one mosaic of samples and scores every window the size of
+the lander's footprint (`window_m`) by the same fine-texture contrast as the
+texture figure of merit (`avgs_fsw.core.texture`): the mean absolute
+difference between neighbouring samples over the window's mean level. The
+window with the lowest score among those the vehicle can reach is the spot.
+
+Everything here is pure and works in the scan's tangent plane: a window
+centre (line, element of the mosaic) has a tangent (u, v), and the caller
+maps it to the ground with the pose at exposure.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from avgs_fsw.core.scan import ScanRequest
+from avgs_fsw.errors import InputError
+
+
+def mosaic(subframes: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """The subframes (rows, cols, lines, elements) laid side by side: (rows * lines, cols * elements)."""
+    v = np.asarray(subframes, dtype=np.float64)
+    if v.ndim != 4:
+        raise InputError(f"subframes of shape {v.shape}: need (rows, cols, lines, elements)")
+    rows, cols, lines, elems = v.shape
+    return np.ascontiguousarray(v.transpose(0, 2, 1, 3).reshape(rows * lines, cols * elems))
+
+
+def _box_sums(a: npt.NDArray[np.float64], w: int) -> npt.NDArray[np.float64]:
+    """Sums over every w x w window of `a` (valid windows only), from an integral image."""
+    s = np.zeros((a.shape[0] + 1, a.shape[1] + 1), dtype=np.float64)
+    s[1:, 1:] = a.cumsum(axis=0).cumsum(axis=1)
+    out: npt.NDArray[np.float64] = s[w:, w:] - s[:-w, w:] - s[w:, :-w] + s[:-w, :-w]
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class SpotMap:
+    """Scores of the footprint windows of a scan, at a stride, with their tangent-plane centres."""
+
+    score: npt.NDArray[np.float64]
+    """(n, m) texture of each window (low is smooth)."""
+    level: npt.NDArray[np.float64]
+    """(n, m) mean sample of each window."""
+    center_tan: npt.NDArray[np.float64]
+    """(n, m, 2) tangent (u, v) of each window's centre."""
+    window_samples: int
+
+
+def spot_map(subframes: npt.ArrayLike, request: ScanRequest, window_samples: int,
+             stride: int | None = None) -> SpotMap:
+    """Fine-texture scores of every `window_samples`-wide window of the scan mosaic.
+
+    The neighbour differences are taken along both axes of the mosaic (across
+    the seams between subframes too: the dissector's subframes of one scan
+    tile the scanned field without gaps). A window's score is its mean
+    absolute difference over its mean level, so a dark, shadowed patch is not
+    taken for a smooth one.
+    """
+    m = mosaic(subframes)
+    if not np.all(np.isfinite(m)):
+        raise InputError("subframes hold NaN or infinite values")
+    h, w = m.shape
+    win = int(window_samples)
+    if not 2 <= win <= min(h, w):
+        raise InputError(f"window of {window_samples} samples: need 2 .. {min(h, w)} for a {h} x {w} mosaic")
+    step = max(1, win // 4) if stride is None else int(stride)
+    if step < 1:
+        raise InputError(f"stride {stride}: need >= 1")
+    g = np.zeros_like(m)
+    dy = np.abs(np.diff(m, axis=0))
+    dx = np.abs(np.diff(m, axis=1))
+    g[:-1, :] += dy
+    g[:, :-1] += dx
+    tex = _box_sums(g, win)[::step, ::step]
+    level = np.abs(_box_sums(m, win)[::step, ::step])
+    floor = 1e-6 * max(float(level.max()), 1e-12)
+    score = tex / np.maximum(level, floor)
+    half = request.half_width_tan
+    # tangent of sample (i, j): the mosaic spans the scan square; v grows down the lines, u along them
+    i0 = (np.arange(score.shape[0]) * step + win / 2.0) / h
+    j0 = (np.arange(score.shape[1]) * step + win / 2.0) / w
+    u = request.center_tan[0] - half + 2.0 * half * j0
+    v = request.center_tan[1] - half + 2.0 * half * i0
+    centre = np.empty((*score.shape, 2), dtype=np.float64)
+    centre[..., 0] = u[None, :]
+    centre[..., 1] = v[:, None]
+    return SpotMap(score, level / (win * win), centre, win)
+
+
+def level_penalty(level: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """How far each window's mean level lies from the median window's, as a fraction of it.
+
+    On ground of one albedo under a low sun the brightness of a patch follows its
+    tilt: a slope facing the sun is brighter, one facing away darker, and a
+    patch in a shadow darker still, while a flat patch looks like most of the
+    scan. The texture score does not see a smooth slope; this does.
+    """
+    lv = np.asarray(level, dtype=np.float64)
+    med = float(np.median(lv))
+    if not math.isfinite(med) or med <= 0.0:
+        return np.zeros_like(lv)
+    out: npt.NDArray[np.float64] = np.abs(lv - med) / med
+    return out
+
+
+def window_samples_for(footprint_m: float, scan_width_m: float, samples_across: int) -> int:
+    """How many samples a footprint `footprint_m` wide spans on a scan `scan_width_m` across."""
+    if not (math.isfinite(footprint_m) and footprint_m > 0.0 and math.isfinite(scan_width_m)
+            and scan_width_m > 0.0 and samples_across >= 2):
+        raise InputError(f"footprint {footprint_m} m on a scan {scan_width_m} m across "
+                         f"({samples_across} samples): need positive, finite sizes")
+    return int(min(max(round(footprint_m / scan_width_m * samples_across), 2), samples_across))
+
+
+def best_spot(score: npt.ArrayLike, allowed: npt.ArrayLike, current_score: float | None = None,
+              margin: float = 0.0) -> tuple[int, int] | None:
+    """The lowest-scoring allowed window, or None if none is allowed or none beats the current site.
+
+    With `current_score`, a window must be lower by the fraction `margin` of it
+    to take over (hysteresis).
+    """
+    sc = np.asarray(score, dtype=np.float64)
+    ok = np.asarray(allowed, dtype=bool) & np.isfinite(sc)
+    if sc.shape != ok.shape:
+        raise InputError(f"scores {sc.shape} and mask {ok.shape} differ in shape")
+    if not ok.any():
+        return None
+    masked = np.where(ok, sc, np.inf)
+    flat = int(np.argmin(masked))
+    i, j = divmod(flat, sc.shape[1])
+    if current_score is not None and math.isfinite(current_score):
+        if not masked[i, j] < current_score * (1.0 - margin):
+            return None
+    return (i, j)

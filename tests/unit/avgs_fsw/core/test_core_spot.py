@@ -1,0 +1,131 @@
+"""Footprint-scale site choice (avgs_fsw.core.spot) and its use in the guidance below spot_alt_m."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from avgs_fsw.core.geometry import CameraPose, ray_to_ground, rays_to_ground
+from avgs_fsw.core.guidance import GuidanceInputs, GuidanceParams, Mode, initial_state, step
+from avgs_fsw.core.rotation import NADIR_NORTH_UP_Q
+from avgs_fsw.core.scan import Scan, ScanRequest
+from avgs_fsw.core.spot import best_spot, level_penalty, mosaic, spot_map, window_samples_for
+from avgs_fsw.core.vehicle import VehicleState
+from avgs_fsw.errors import InputError
+from sim_bridge.camera.render import mosaic_to_subframes
+
+S = 1_000_000
+
+
+def request(center: tuple[float, float] = (0.0, 0.0), half: float = 0.1) -> ScanRequest:
+    return ScanRequest(request_id=1, center_tan=center, half_width_tan=half, grid=(3, 3), samples=(40, 40))
+
+
+def rough_scan(smooth_at: tuple[int, int] | None, radius: int, seed: int = 0,
+               bright: tuple[int, int] | None = None) -> np.ndarray:
+    """(3, 3, 40, 40) subframes of a 120 x 120 mosaic: noise everywhere but a smooth disc."""
+    rng = np.random.default_rng(seed)
+    img = 0.5 + 0.2 * (rng.random((120, 120)) - 0.5)
+    yy, xx = np.mgrid[0:120, 0:120]
+    if smooth_at is not None:
+        disc = (yy - smooth_at[0]) ** 2 + (xx - smooth_at[1]) ** 2 <= radius ** 2
+        img[disc] = 0.5 + 0.02 * (rng.random(int(disc.sum())) - 0.5)
+    if bright is not None:  # a smooth but bright (sunward-sloping) disc
+        disc = (yy - bright[0]) ** 2 + (xx - bright[1]) ** 2 <= radius ** 2
+        img[disc] = 0.8
+    return mosaic_to_subframes(img.astype(np.float32), (3, 3), (40, 40))
+
+
+def test_mosaic_is_the_cameras_layout() -> None:
+    img = np.arange(120 * 120, dtype=np.float32).reshape(120, 120)
+    assert np.array_equal(mosaic(mosaic_to_subframes(img, (3, 3), (40, 40))), img)
+
+
+def test_the_smooth_patch_wins_wherever_it_lies() -> None:
+    for centre in ((30, 85), (77, 14), (60, 60)):
+        sm = spot_map(rough_scan(centre, 12), request(), window_samples=12)
+        i, j = best_spot(sm.score, np.ones_like(sm.score, dtype=bool)) or (-1, -1)
+        # the window's centre is inside the disc, in tangent terms too
+        u, v = sm.center_tan[i, j]
+        col = (u + 0.1) / 0.2 * 120
+        row = (v + 0.1) / 0.2 * 120
+        assert math.hypot(row - centre[0], col - centre[1]) < 12 - 6 + 1.5
+
+
+def test_a_mask_and_hysteresis_are_obeyed() -> None:
+    sm = spot_map(rough_scan((30, 85), 12), request(), window_samples=12)
+    allowed = np.ones_like(sm.score, dtype=bool)
+    best = best_spot(sm.score, allowed)
+    assert best is not None
+    allowed[best] = False
+    second = best_spot(sm.score, allowed)
+    assert second is not None and second != best
+    # a current site scoring about the same keeps its place under a 10 % margin
+    assert best_spot(sm.score, np.ones_like(allowed), current_score=float(sm.score[best]) * 1.05,
+                     margin=0.1) is None
+    assert best_spot(sm.score, np.ones_like(allowed), current_score=float(sm.score[best]) * 2.0,
+                     margin=0.1) == best
+    assert best_spot(sm.score, np.zeros_like(allowed)) is None
+
+
+def test_the_level_penalty_sees_a_smooth_bright_slope() -> None:
+    sub = rough_scan((30, 30), 12, bright=(85, 85))
+    sm = spot_map(sub, request(), window_samples=12)
+    pick_tex = best_spot(sm.score, np.ones_like(sm.score, dtype=bool))
+    score = sm.score + 1.0 * level_penalty(sm.level)
+    pick = best_spot(score, np.ones_like(score, dtype=bool))
+    assert pick is not None and pick_tex is not None
+    u, v = sm.center_tan[pick]
+    assert u < 0 and v < 0  # the flat smooth disc (upper left), not the bright one
+    assert level_penalty(np.array([1.0, 1.0, 1.0, 1.3]))[3] == pytest.approx(0.3)
+
+
+def test_bad_inputs_are_named() -> None:
+    with pytest.raises(InputError, match="window of 1 samples"):
+        spot_map(rough_scan(None, 0), request(), window_samples=1)
+    with pytest.raises(InputError, match="need \\(rows, cols, lines, elements\\)"):
+        spot_map(np.zeros((3, 40, 40)), request(), window_samples=4)
+    with pytest.raises(InputError, match="footprint"):
+        window_samples_for(-1.0, 10.0, 300)
+    assert window_samples_for(4.0, 20.0, 300) == 60
+    assert window_samples_for(40.0, 20.0, 300) == 300
+
+
+def _vehicle(t_s: float, alt_m: float) -> VehicleState:
+    return VehicleState(int(round(t_s * S)), (0.0, 0.0, -alt_m), (0.0, 0.0, 6.0), att_q_wxyz=(1.0, 0.0, 0.0, 0.0),
+                        alt_agl_m=alt_m, gimbal_q_wxyz=NADIR_NORTH_UP_Q)
+
+
+def test_below_spot_alt_the_site_is_the_smooth_patch_not_a_subframe_centre() -> None:
+    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
+                            scan_placement="centre", spot_alt_m=100.0, spot_window_m=2.0,
+                            samples=(40, 40), activation_alt_m=1000.0)
+    s, cmd, _ = step(initial_state(), GuidanceInputs(0, _vehicle(0.0, 60.0), None), params)
+    req = cmd.scan_request
+    assert req is not None and s.mode is Mode.ACQUIRE
+    pose = CameraPose((0.0, 0.0, -60.0), NADIR_NORTH_UP_Q)
+    # first decision: subframe centres (no site yet)
+    sub = rough_scan((75, 30), 9, seed=1)
+    scan = Scan(req, 1, int(0.05 * S), sub, pose.pos_ned_m, pose.q_wxyz)
+    s, cmd, _ = step(s, GuidanceInputs(S, _vehicle(1.0, 60.0), scan), params)
+    assert s.mode is Mode.TRACK and s.site_ne_m is not None
+    first = s.site_ne_m
+    req2 = cmd.scan_request
+    assert req2 is not None
+    # second: the spot stage puts the site inside the disc, off the subframe centre
+    scan2 = Scan(req2, 2, int(1.05 * S), rough_scan((75, 30), 9, seed=2), pose.pos_ned_m, pose.q_wxyz)
+    s, cmd, ev = step(s, GuidanceInputs(2 * S, _vehicle(2.0, 59.0), scan2), params)
+    site = s.site_ne_m
+    assert site is not None and site != first
+    h = req2.half_width_tan
+    disc_uv = (req2.center_tan[0] - h + 2 * h * 30.5 / 120, req2.center_tan[1] - h + 2 * h * 75.5 / 120)
+    disc = ray_to_ground(pose, disc_uv[0], disc_uv[1], 0.0)
+    assert disc is not None
+    pix = 2 * h * 60.0 / 120  # metres per sample at 60 m
+    assert math.dist(site, disc) < 4 * pix
+    centres = rays_to_ground(pose, np.array([[req2.center_tan[0] + du, req2.center_tan[1] + dv]
+                                             for du in (-2 * h / 3, 0, 2 * h / 3) for dv in (-2 * h / 3, 0, 2 * h / 3)]), 0.0)
+    assert min(math.dist(site, tuple(c)) for c in centres) > 2 * pix
+    assert any(e.kind == "decision" for e in ev)
