@@ -663,3 +663,31 @@ def test_reachable_subframes_against_the_drift() -> None:
     assert masks[(100.0, 8.0)] == [False, False, True]
     assert masks[(100.0, 4.0)] == [False, True, True]
     assert masks[(500.0, 8.0)] == [True, True, True]
+
+
+def test_reach_mask_agrees_with_reachable_on_the_subframe_centres() -> None:
+    """The many-point reach (16 headings, interpolated) gives the per-centre answers."""
+    from avgs_fsw.core.guidance import reach_mask, reachable
+
+    params = GuidanceParams(placement_lead_s=0.0, reachability=True)
+    s, _ = tracking(params, smooth=(1, 1))
+    req = s.outstanding
+    assert req is not None
+    compared = 0
+    for alt, b in ((100.0, 8.0), (100.0, 4.0), (500.0, 8.0)):
+        st = dataclasses.replace(s, bias_est_ne_mps=(0.0, b))
+        veh = vehicle(2.0, alt)
+        pred = predict_impact(veh.pos_ned_m, veh.vel_ned_mps, alt, CONTOUR, keep_path=True)
+        cen = footprint_centers(CameraPose(veh.pos_ned_m, NADIR_NORTH_UP_Q), req, 0.0)
+        pitch = float(np.hypot(*(cen[0, 1] - cen[0, 0])))
+        want = reachable(st, cen, pred, params)  # falls back to the nearest when none is in reach
+        got = reach_mask(st, cen, pred, params, tolerance_m=params.reach_tolerance * pitch)
+        if got.any():
+            assert got.tolist() == want.tolist(), (alt, b)
+            compared += 1
+        else:
+            assert want.sum() < want.size, (alt, b)
+    assert compared >= 2
+    # far beyond any reach: nothing
+    far = np.array([[[5000.0, 5000.0]]])
+    assert not reach_mask(st, far, pred, params, tolerance_m=1.0).any()
