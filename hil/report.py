@@ -234,11 +234,15 @@ def divert_figure(rows: Sequence[Mapping[str, Any]], summary: Mapping[str, Any],
         ax.scatter(a[inside, 0], a[inside, 1], s=12, color=_colour(m), label=f"{m}")
         ax.scatter(a[~inside, 0], a[~inside, 1], s=12, facecolors="none", edgecolors=_colour(m))
     ax.axhline(PAPER["extra_propellant_kg_max"], color="black", ls="--", lw=1)
+    if not ex:
+        ax.text(0.5, 0.5, "no paired unguided runs: extra propellant needs the unguided mode",
+                transform=ax.transAxes, ha="center", va="center", fontsize=9)
     ax.set_xlabel("divert: touchdown to the unguided touchdown point (m)")
     ax.set_ylabel("extra propellant (kg)")
     ax.set_title("Propellant against divert (filled: inside the first field of view; dashed: paper's 1.54 kg)",
                  fontsize=9)
-    ax.legend(fontsize=7, ncol=4)
+    if ex:
+        ax.legend(fontsize=7, ncol=4)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path)

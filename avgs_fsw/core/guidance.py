@@ -50,9 +50,11 @@ from avgs_fsw.core.rotation import NADIR_NORTH_UP_Q, Quat, matrix_to_quat, quat_
 from avgs_fsw.core.scan import SCAN_FORMAT_VERSION, Scan, ScanRequest
 from avgs_fsw.core.spot import best_spot, level_penalty, spot_map, window_samples_for
 from avgs_fsw.core.steering import (
+    STANDARD_GRAVITY_MPS2,
     BiasPlan,
     SteeringLimits,
     bias_at,
+    delta_v_cost_mps,
     plan_bias,
     remaining_displacement,
 )
@@ -64,6 +66,7 @@ from avgs_fsw.params import param
 log = logging.getLogger(__name__)
 
 _US = 1_000_000
+_G0 = STANDARD_GRAVITY_MPS2
 _NEAR_NADIR_TAN = math.tan(math.radians(0.5))
 
 
@@ -151,6 +154,15 @@ class GuidanceParams:
     hold_alt_m: float = param(0.0, unit="m", min=0.0, max=10000.0,
                               doc="below this altitude the site chosen is kept (scans still scored); "
                                   "0: choose down to the lock altitude")
+    divert_budget_kg: float = param(0.0, unit="kg", min=0.0, max=1000.0,
+                                    doc="estimated propellant steering may spend in a landing; a new site "
+                                        "whose plan would take the estimate past it is refused and the "
+                                        "site kept (0: no budget)")
+    vehicle_mass_kg: float = param(661.0, unit="kg", min=1.0, max=1e6,
+                                   doc="vehicle mass for the propellant estimate")
+    isp_s: float = param(225.0, unit="s", min=1.0, max=10000.0, doc="specific impulse for the propellant estimate")
+    nominal_thrust_accel_mps2: float = param(7.0, unit="m/s^2", min=0.1, max=100.0,
+                                             doc="thrust acceleration of the nominal descent, for the estimate")
     spot_alt_m: float = param(0.0, unit="m", min=0.0, max=10000.0,
                               doc="at and below this altitude the site is the smoothest footprint-sized "
                                   "window of the whole scan the vehicle can reach, not a subframe centre "
@@ -276,6 +288,8 @@ class GuidanceState:
     bias_est_ne_mps: tuple[float, float] = (0.0, 0.0)
     """The bias the vehicle is estimated to have applied (its response to the commands), at `bias_est_t_us`."""
     bias_est_t_us: int | None = None
+    extra_dv_mps: float = 0.0
+    """Estimated delta-v spent on steering so far (the lateral accelerations of the applied bias)."""
     """The bias last commanded (what the vehicle is taken to be flying)."""
     gimbal_yaw_deg: float | None = None
     site_bound_ne_m: tuple[float, float, float, float] | None = None
@@ -939,6 +953,14 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
         cand = s.site_ne_m
         idx = current if current is not None else (params.grid[0] // 2, params.grid[1] // 2)
     alt = altitude_m(vehicle)
+    if math.isfinite(cand[0]) and math.isfinite(cand[1]) and s.site_ne_m is not None:
+        over = _over_budget(s, cand, pred, params)
+        if over is not None:
+            cyc.event("budget", f"site change refused: {over[0]:.2f} kg of steering propellant "
+                                f"estimated, budget {over[1]:.2f} kg", estimated_kg=over[0], budget_kg=over[1],
+                      site_n_m=cand[0], site_e_m=cand[1])
+            cand = s.site_ne_m
+            idx = current if current is not None else (params.grid[0] // 2, params.grid[1] // 2)
     refused: str | None = None
     if not (math.isfinite(cand[0]) and math.isfinite(cand[1])):
         refused = "its centre ray misses the ground"
@@ -968,6 +990,7 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
             time_to_go_s=pred.time_to_go_s, bias_n_mps=v0[0], bias_e_mps=v0[1],
             limited_by=plan.limited_by if plan is not None else None, request_id=scan.request.request_id,
             centres_ne_m=tuple(float(x) for x in centres.ravel()),
+            steering_kg_est=extra_propellant_kg(s.extra_dv_mps, params),
         )
     if s.site_ne_m is not None:
         s = _place_request(s, cyc, vehicle, pose_now, ground_z, s.site_ne_m, anchor, True, params)
@@ -1101,7 +1124,41 @@ def _track_bias(s: GuidanceState, now_us: int, alt_m: float, params: GuidancePar
     dt = (now_us - s.bias_est_t_us) / _US
     cmd = s.bias_cmd_ne_mps if params.steer else None
     est = estimate_bias(s.bias_est_ne_mps, cmd, dt, alt_m, params)
-    return replace(s, bias_est_ne_mps=est, bias_est_t_us=now_us)
+    # the lateral acceleration that changed the bias adds to the thrust: sqrt(a_T^2 + a_b^2) - a_T
+    a_t = params.nominal_thrust_accel_mps2
+    a_b = math.hypot(est[0] - s.bias_est_ne_mps[0], est[1] - s.bias_est_ne_mps[1]) / dt
+    spent = s.extra_dv_mps + dt * (math.hypot(a_t, a_b) - a_t)
+    return replace(s, bias_est_ne_mps=est, bias_est_t_us=now_us, extra_dv_mps=spent)
+
+
+def extra_propellant_kg(dv_mps: float, params: GuidanceParams) -> float:
+    """Propellant for an extra delta-v `dv_mps` (rocket equation at `vehicle_mass_kg`, `isp_s`)."""
+    return params.vehicle_mass_kg * (1.0 - math.exp(-max(dv_mps, 0.0) / (params.isp_s * _G0)))
+
+
+def _plan_cost_mps(s: GuidanceState, site: tuple[float, float], pred: ImpactPrediction,
+                   params: GuidanceParams) -> float:
+    """Estimated extra delta-v of flying from the bias applied now to `site`."""
+    disp = (site[0] - pred.impact_ne_m[0], site[1] - pred.impact_ne_m[1])
+    if params.response_aware_steering:
+        plan, _ = _size_plan(s, disp, pred, params)
+    else:
+        plan = plan_bias(disp, pred.time_to_cv_s, params.steering)
+    return delta_v_cost_mps(plan, thrust_accel_mps2=params.nominal_thrust_accel_mps2,
+                            ramp_accel_mps2=params.bias_max_accel_mps2, from_bias_ne_mps=s.bias_est_ne_mps)
+
+
+def _over_budget(s: GuidanceState, cand: tuple[float, float], pred: ImpactPrediction,
+                 params: GuidanceParams) -> tuple[float, float] | None:
+    """(estimated kg with the new site, budget) if moving to `cand` breaks the budget, else None."""
+    if params.divert_budget_kg <= 0.0 or s.site_ne_m is None or cand == s.site_ne_m:
+        return None
+    new = _plan_cost_mps(s, cand, pred, params)
+    keep = _plan_cost_mps(s, s.site_ne_m, pred, params)
+    total = extra_propellant_kg(s.extra_dv_mps + new, params)
+    if total > params.divert_budget_kg and new > keep:
+        return total, params.divert_budget_kg
+    return None
 
 
 def step(state: GuidanceState, inputs: GuidanceInputs,

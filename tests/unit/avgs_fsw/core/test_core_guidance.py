@@ -691,3 +691,36 @@ def test_reach_mask_agrees_with_reachable_on_the_subframe_centres() -> None:
     # far beyond any reach: nothing
     far = np.array([[[5000.0, 5000.0]]])
     assert not reach_mask(st, far, pred, params, tolerance_m=1.0).any()
+
+
+def test_a_divert_budget_refuses_a_site_change_that_would_break_it() -> None:
+    """With a budget already spent, a new site is refused (event `budget`) and the site kept."""
+    for budget, changes in ((0.0, True), (0.001, False)):
+        params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, rule="min",
+                                scan_placement="centre", divert_budget_kg=budget)
+        s, cmd = tracking(params, smooth=(0, 2))
+        first = s.site_ne_m
+        req = cmd.scan_request
+        assert first is not None and req is not None
+        s = dataclasses.replace(s, extra_dv_mps=0.01)  # a little already spent
+        pose = CameraPose((0.0, 0.0, -550.0), NADIR_NORTH_UP_Q)
+        # the next scan is centred on the site; its far corner lies further out: a dearer site
+        s2, _, ev = run(s, 2.0, vehicle(2.0, 500.0), scan_for(req, 2, 1.05, smooth=(0, 2), pose=pose), params)
+        assert (s2.site_ne_m != first) is changes, budget
+        assert ("budget" in kinds(ev)) is not changes
+    from avgs_fsw.core.guidance import extra_propellant_kg
+    assert extra_propellant_kg(0.0, params) == 0.0
+    assert extra_propellant_kg(5.0, params) == pytest.approx(661.0 * (1 - math.exp(-5.0 / (225.0 * 9.80665))))
+
+
+def test_the_steering_delta_v_estimate_grows_only_while_the_bias_changes() -> None:
+    params = GuidanceParams(placement_lead_s=0.0)
+    s, _ = tracking(params, smooth=(0, 2))
+    spent = s.extra_dv_mps
+    assert spent >= 0.0
+    steady = dataclasses.replace(s, bias_cmd_ne_mps=s.bias_est_ne_mps)
+    s2, _, _ = run(steady, 2.0, vehicle(2.0, 500.0), None, params)
+    assert s2.extra_dv_mps == pytest.approx(spent, abs=1e-9)
+    turning = dataclasses.replace(s, bias_cmd_ne_mps=(20.0, 0.0))
+    s3, _, _ = run(turning, 2.0, vehicle(2.0, 500.0), None, params)
+    assert s3.extra_dv_mps > spent + 0.05
