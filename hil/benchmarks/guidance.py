@@ -1,0 +1,47 @@
+"""Guidance benchmarks: the per-scan cost of the figures of merit and of the footprint-scale choice."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from avgs_fsw.core.contrast import digital_foms
+from avgs_fsw.core.scan import ScanRequest
+from avgs_fsw.core.spot import best_spot, spot_map
+from avgs_fsw.core.texture import gradient_contrast
+from hil.bench import Benchmark, Target
+
+
+def _per_scan(repeats: int) -> Mapping[str, Sequence[float]]:
+    """Wall time per 3 x 3 scan of 100 x 100 samples: digital and texture FOMs, the spot map (40-sample windows)."""
+    rng = np.random.default_rng(0)
+    req = ScanRequest(request_id=1, center_tan=(0.0, 0.0), half_width_tan=0.17, grid=(3, 3), samples=(100, 100))
+    out: dict[str, list[float]] = {"digital_ms": [], "gradient_ms": [], "spot_ms": []}
+    for _ in range(repeats):
+        sub = rng.random((3, 3, 100, 100), dtype=np.float32)
+        t0 = time.perf_counter()
+        digital_foms(sub)
+        t1 = time.perf_counter()
+        gradient_contrast(sub)
+        t2 = time.perf_counter()
+        sm = spot_map(sub, req, 40)
+        best_spot(sm.score, np.ones(sm.score.shape, dtype=bool))
+        t3 = time.perf_counter()
+        out["digital_ms"].append((t1 - t0) * 1e3)
+        out["gradient_ms"].append((t2 - t1) * 1e3)
+        out["spot_ms"].append((t3 - t2) * 1e3)
+    return out
+
+
+BENCHMARKS = [
+    Benchmark(
+        name="guidance.per_scan",
+        run=_per_scan,
+        units={"digital_ms": "ms", "gradient_ms": "ms", "spot_ms": "ms"},
+        targets={"spot_ms": Target(10.0)},
+        default_repeats=30,
+        group="guidance",
+    ),
+]
