@@ -449,11 +449,22 @@ def test_simulator_stops_mid_descent(how: str, landing_programs: Any, tmp_path: 
     stop = events[-1]
     assert stop["kind"] == "stop" and stop["link_losses"] == 1 and stop["mode"] == "fallback"
     assert stop["fallbacks"] >= 1
+    # from the first fallback on, every cycle commands a zero bias (or none) and no landing target
+    first_fb = next(i for i, e in enumerate(events) if e.get("event") == "fallback")
+    for e in events[first_fb:]:
+        if e.get("kind") == "cycle":
+            b = e["commands"]["bias_vel_ne_mps"]
+            assert b is None or tuple(b) == (0.0, 0.0), e
+            assert e["commands"]["landing_target_ne_m"] is None, e
 
     if how == "killed":
         kinds = [m.get_type() for m in sent]
         biases = [(m.vx, m.vy) for m in sent if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-        assert biases and all(b == (0.0, 0.0) for b in biases), biases
+        # The socket is bound after the kill: the first bias heard may still be the plan of a cycle
+        # that ran on good data just before; from the fallback on, only zeros.
+        assert biases and biases[-1] == (0.0, 0.0), biases
+        first_zero = biases.index((0.0, 0.0))
+        assert first_zero <= 1 and all(b == (0.0, 0.0) for b in biases[first_zero:]), biases
         assert "LANDING_TARGET" not in kinds
         texts = [bytes(m.text).decode() if isinstance(m.text, bytes) else m.text
                  for m in sent if m.get_type() == "STATUSTEXT"]
