@@ -48,7 +48,13 @@ from avgs_fsw.core.impact import ImpactPrediction, bias_free_velocity, predict_i
 from avgs_fsw.core.labrating import LabRatingParams, lab_ratings
 from avgs_fsw.core.rotation import NADIR_NORTH_UP_Q, Quat, matrix_to_quat, quat_multiply
 from avgs_fsw.core.scan import SCAN_FORMAT_VERSION, Scan, ScanRequest
-from avgs_fsw.core.spot import best_spot, level_penalty, spot_map, window_samples_for
+from avgs_fsw.core.spot import (
+    best_spot,
+    level_penalty,
+    neighbourhood_max,
+    spot_map,
+    window_samples_for,
+)
 from avgs_fsw.core.steering import (
     STANDARD_GRAVITY_MPS2,
     BiasPlan,
@@ -171,6 +177,10 @@ class GuidanceParams:
                                      doc="below `spot_alt_m`, add this times a window's brightness "
                                          "departure from the scan's median window (slopes and shadows) "
                                          "to its texture score")
+    spot_neighbourhood: int = param(0, unit="stride", min=0, max=10,
+                                    doc="below `spot_alt_m`, score each window by the worst within this "
+                                        "many strides (a quarter window each) of it, so the spot's "
+                                        "surroundings are smooth too")
     spot_window_m: float = param(4.0, unit="m", min=0.1, max=1000.0,
                                  doc="width on the ground of the windows scored below `spot_alt_m` "
                                      "(the lander's footprint and a margin)")
@@ -813,6 +823,8 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
     score = sm.score
     if params.spot_level_weight > 0.0:
         score = score + params.spot_level_weight * level_penalty(sm.level)
+    if params.spot_neighbourhood > 0:
+        score = neighbourhood_max(score, params.spot_neighbourhood)
     ground = rays_to_ground(pose, sm.center_tan, ground_z)
     allowed = np.isfinite(ground[..., 0])
     if params.reachability:

@@ -114,6 +114,24 @@ def level_penalty(level: npt.ArrayLike) -> npt.NDArray[np.float64]:
     return out
 
 
+def neighbourhood_max(score: npt.ArrayLike, reach: int) -> npt.NDArray[np.float64]:
+    """Each window's score replaced by the worst within `reach` strides of it (0: unchanged).
+
+    A spot whose neighbours are smooth too survives a landing a metre off it: the
+    navigation error and the steering's miss are of that order.
+    """
+    sc = np.asarray(score, dtype=np.float64)
+    if reach <= 0:
+        return sc.copy()
+    padded = np.pad(sc, reach, mode="edge")
+    out = np.full_like(sc, -np.inf)
+    n, m = sc.shape
+    for di in range(2 * reach + 1):
+        for dj in range(2 * reach + 1):
+            out = np.maximum(out, padded[di:di + n, dj:dj + m])
+    return out
+
+
 def window_samples_for(footprint_m: float, scan_width_m: float, samples_across: int) -> int:
     """How many samples a footprint `footprint_m` wide spans on a scan `scan_width_m` across."""
     if not (math.isfinite(footprint_m) and footprint_m > 0.0 and math.isfinite(scan_width_m)

@@ -129,3 +129,14 @@ def test_below_spot_alt_the_site_is_the_smooth_patch_not_a_subframe_centre() -> 
                                              for du in (-2 * h / 3, 0, 2 * h / 3) for dv in (-2 * h / 3, 0, 2 * h / 3)]), 0.0)
     assert min(math.dist(site, tuple(c)) for c in centres) > 2 * pix
     assert any(e.kind == "decision" for e in ev)
+
+
+def test_neighbourhood_max_takes_the_worst_around() -> None:
+    from avgs_fsw.core.spot import neighbourhood_max
+
+    sc = np.zeros((5, 5))
+    sc[0, 0] = 3.0
+    out = neighbourhood_max(sc, 1)
+    assert out[1, 1] == 3.0 and out[0, 1] == 3.0 and out[2, 2] == 0.0
+    assert np.array_equal(neighbourhood_max(sc, 0), sc)
+    assert neighbourhood_max(sc, 2)[2, 2] == 3.0
