@@ -177,6 +177,10 @@ class GuidanceParams:
                                      doc="below `spot_alt_m`, add this times a window's brightness "
                                          "departure from the scan's median window (slopes and shadows) "
                                          "to its texture score")
+    divert_weight: float = param(0.0, unit="1/subframe", min=0.0, max=100.0,
+                                 doc="scores are raised by this fraction per subframe pitch of distance "
+                                     "from where the vehicle lands if it changes nothing (stay near the "
+                                     "PIP when the ground there is about as good); 0: off")
     spot_neighbourhood: int = param(0, unit="stride", min=0, max=10,
                                     doc="below `spot_alt_m`, score each window by the worst within this "
                                         "many strides (a quarter window each) of it, so the spot's "
@@ -801,6 +805,21 @@ def reach_mask(s: GuidanceState, points_ne_m: npt.ArrayLike, pred: ImpactPredict
     return out
 
 
+def _drift_point(s: GuidanceState, pred: ImpactPrediction, params: GuidanceParams) -> tuple[float, float]:
+    """Where the vehicle lands if no new plan is made: the PIP plus what the applied bias still flies."""
+    free = achieved_displacement(s.bias_est_ne_mps, (0.0, 0.0), pred.time_to_cv_s, pred, params)
+    return (pred.impact_ne_m[0] + free[0], pred.impact_ne_m[1] + free[1])
+
+
+def _divert_factor(points: npt.NDArray[np.float64], s: GuidanceState, pred: ImpactPrediction, pitch_m: float,
+                   params: GuidanceParams) -> npt.NDArray[np.float64]:
+    """1 + divert_weight x (distance from the drift point in subframe pitches), for points (..., 2)."""
+    base = _drift_point(s, pred, params)
+    d = np.hypot(points[..., 0] - base[0], points[..., 1] - base[1])
+    out: npt.NDArray[np.float64] = 1.0 + params.divert_weight * np.nan_to_num(d, nan=0.0) / max(pitch_m, 1e-6)
+    return out
+
+
 def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float, pred: ImpactPrediction,
                  params: GuidanceParams) -> tuple[tuple[float, float], tuple[int, int], float] | None:
     """The smoothest reachable footprint window of the scan: (ground point, subframe holding it, score).
@@ -826,6 +845,8 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
     if params.spot_neighbourhood > 0:
         score = neighbourhood_max(score, params.spot_neighbourhood)
     ground = rays_to_ground(pose, sm.center_tan, ground_z)
+    if params.divert_weight > 0.0:
+        score = np.asarray(score * _divert_factor(ground, s, pred, width_m / req.grid[1], params))
     allowed = np.isfinite(ground[..., 0])
     if params.reachability:
         allowed &= reach_mask(s, ground, pred, params, tolerance_m=0.25 * params.spot_window_m)
@@ -934,6 +955,9 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
             choice_fom = np.where(np.isfinite(choice_fom), choice_fom, np.inf)
             if current is not None and not reach[current]:
                 current = None
+    if params.divert_weight > 0.0 and np.isfinite(centres).all():
+        pitch = float(np.hypot(*(centres[0, min(1, centres.shape[1] - 1)] - centres[0, 0]))) or 1.0
+        choice_fom = choice_fom * _divert_factor(centres, s, pred, pitch, params)
     rule = params.rule_low if _low(params, altitude_m(vehicle)) and params.rule_low != "same" else params.rule
     idx = choose(choice_fom, rule, current, params.hysteresis_margin)
     if params.site_bound == "first-scan" and s.site_bound_ne_m is None:

@@ -724,3 +724,19 @@ def test_the_steering_delta_v_estimate_grows_only_while_the_bias_changes() -> No
     turning = dataclasses.replace(s, bias_cmd_ne_mps=(20.0, 0.0))
     s3, _, _ = run(turning, 2.0, vehicle(2.0, 500.0), None, params)
     assert s3.extra_dv_mps > spent + 0.05
+
+
+def test_divert_weight_prefers_the_nearer_of_two_equal_sites() -> None:
+    """A corner a little smoother than an edge wins without a weight; with one, the nearer edge does."""
+    picks = {}
+    for w in (0.0, 1.0):
+        params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, rule="min", divert_weight=w)
+        s, cmd = acquired(params=params)
+        req = cmd.scan_request
+        assert req is not None
+        pose = CameraPose((0.0, 0.0, -600.0), NADIR_NORTH_UP_Q)
+        scan = scan_for(req, 1, 0.05, fom={(0, 0): 0.3, (1, 2): 0.35}, pose=pose)
+        s, cmd, _ = run(s, 1.0, vehicle(1.0, 550.0), scan, params=params)
+        picks[w] = cmd.chosen_index
+    assert picks[0.0] == (0, 0)   # a corner, two pitches out
+    assert picks[1.0] == (1, 2)   # an edge, one pitch out
