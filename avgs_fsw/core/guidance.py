@@ -707,7 +707,7 @@ def _size_plan(s: GuidanceState, disp: tuple[float, float], pred: ImpactPredicti
     """
     t_go = pred.time_to_cv_s
     b0 = s.bias_est_ne_mps
-    free = achieved_displacement(b0, (0.0, 0.0), t_go, pred, params)
+    free, _ = _drift(s, pred, params)
     want = (disp[0] - free[0], disp[1] - free[1])
     dist = math.hypot(*want)
     ideal = plan_bias(want, t_go, params.steering)
@@ -736,6 +736,20 @@ def _size_plan(s: GuidanceState, disp: tuple[float, float], pred: ImpactPredicti
     return BiasPlan(v0, ideal.duration_s, disp, got, limited_by), got
 
 
+def _drift(s: GuidanceState, pred: ImpactPrediction,
+           params: GuidanceParams) -> tuple[tuple[float, float], tuple[float, float]]:
+    """What the applied bias still flies with no new plan, and where the vehicle then lands (PIP + that)."""
+    free = achieved_displacement(s.bias_est_ne_mps, (0.0, 0.0), pred.time_to_cv_s, pred, params)
+    return free, (pred.impact_ne_m[0] + free[0], pred.impact_ne_m[1] + free[1])
+
+
+def _column_pitch_m(centres: npt.NDArray[np.float64]) -> float:
+    """Median ground distance between neighbouring subframe centres along a row (1 with one column)."""
+    if centres.shape[1] < 2:
+        return 1.0
+    return float(np.nanmedian(np.hypot(*np.diff(centres, axis=1).reshape(-1, 2).T)))
+
+
 def reachable(s: GuidanceState, centres: npt.NDArray[np.float64], pred: ImpactPrediction,
               params: GuidanceParams) -> npt.NDArray[np.bool_]:
     """Which subframe centres the vehicle can still reach (within `reach_tolerance`).
@@ -749,9 +763,8 @@ def reachable(s: GuidanceState, centres: npt.NDArray[np.float64], pred: ImpactPr
     rows, cols = centres.shape[:2]
     short = np.full((rows, cols), np.inf)
     t_go = pred.time_to_cv_s
-    free = achieved_displacement(s.bias_est_ne_mps, (0.0, 0.0), t_go, pred, params)
-    base = (pred.impact_ne_m[0] + free[0], pred.impact_ne_m[1] + free[1])
-    pitch = float(np.nanmedian(np.hypot(*np.diff(centres, axis=1).reshape(-1, 2).T))) if cols > 1 else 1.0
+    free, base = _drift(s, pred, params)
+    pitch = _column_pitch_m(centres)
     tol = params.reach_tolerance * (pitch if math.isfinite(pitch) else 1.0)
     cap = min(params.steering.max_bias_speed_mps, params.steering.max_bias_accel_mps2 * max(t_go, 0.0))
     for r in range(rows):
@@ -785,8 +798,7 @@ def reach_mask(s: GuidanceState, points_ne_m: npt.ArrayLike, pred: ImpactPredict
     """
     pts = np.asarray(points_ne_m, dtype=np.float64)
     t_go = pred.time_to_cv_s
-    free = achieved_displacement(s.bias_est_ne_mps, (0.0, 0.0), t_go, pred, params)
-    base = (pred.impact_ne_m[0] + free[0], pred.impact_ne_m[1] + free[1])
+    free, base = _drift(s, pred, params)
     dn, de = pts[..., 0] - base[0], pts[..., 1] - base[1]
     dist = np.hypot(dn, de)
     cap = min(params.steering.max_bias_speed_mps, params.steering.max_bias_accel_mps2 * max(t_go, 0.0))
@@ -805,16 +817,10 @@ def reach_mask(s: GuidanceState, points_ne_m: npt.ArrayLike, pred: ImpactPredict
     return out
 
 
-def _drift_point(s: GuidanceState, pred: ImpactPrediction, params: GuidanceParams) -> tuple[float, float]:
-    """Where the vehicle lands if no new plan is made: the PIP plus what the applied bias still flies."""
-    free = achieved_displacement(s.bias_est_ne_mps, (0.0, 0.0), pred.time_to_cv_s, pred, params)
-    return (pred.impact_ne_m[0] + free[0], pred.impact_ne_m[1] + free[1])
-
-
 def _divert_factor(points: npt.NDArray[np.float64], s: GuidanceState, pred: ImpactPrediction, pitch_m: float,
                    params: GuidanceParams) -> npt.NDArray[np.float64]:
     """1 + divert_weight x (distance from the drift point in subframe pitches), for points (..., 2)."""
-    base = _drift_point(s, pred, params)
+    _, base = _drift(s, pred, params)
     d = np.hypot(points[..., 0] - base[0], points[..., 1] - base[1])
     out: npt.NDArray[np.float64] = 1.0 + params.divert_weight * np.nan_to_num(d, nan=0.0) / max(pitch_m, 1e-6)
     return out
@@ -956,8 +962,7 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
             if current is not None and not reach[current]:
                 current = None
     if params.divert_weight > 0.0 and np.isfinite(centres).all():
-        pitch = float(np.hypot(*(centres[0, min(1, centres.shape[1] - 1)] - centres[0, 0]))) or 1.0
-        choice_fom = choice_fom * _divert_factor(centres, s, pred, pitch, params)
+        choice_fom = choice_fom * _divert_factor(centres, s, pred, _column_pitch_m(centres) or 1.0, params)
     rule = params.rule_low if _low(params, altitude_m(vehicle)) and params.rule_low != "same" else params.rule
     idx = choose(choice_fom, rule, current, params.hysteresis_margin)
     if params.site_bound == "first-scan" and s.site_bound_ne_m is None:

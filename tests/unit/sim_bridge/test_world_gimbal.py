@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -34,7 +33,7 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> World:
         mp.undo()
 
 
-def test_an_earth_frame_pointing_is_held_while_the_body_tilts(world: World, tmp_path: Path) -> None:
+def test_an_earth_frame_pointing_is_held_while_the_body_tilts(world: World) -> None:
     pitch, yaw = math.radians(-75.0), math.radians(40.0)
     want = np.array([math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw), -math.sin(pitch)])
     world.point_gimbal(pitch, yaw)
