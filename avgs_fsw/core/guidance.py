@@ -188,6 +188,11 @@ class GuidanceParams:
     spot_window_m: float = param(4.0, unit="m", min=0.1, max=1000.0,
                                  doc="width on the ground of the windows scored below `spot_alt_m` "
                                      "(the lander's footprint and a margin)")
+    survey_window_fraction: float = param(0.0, unit="1", min=0.0, max=0.5,
+                                          doc="the first site is the smoothest reachable window this "
+                                              "fraction of the first scan's width wide (a smooth area "
+                                              "anywhere in the view, not one of nine subframe centres); "
+                                              "0: the first site is a subframe centre")
     response_aware_steering: bool = param(True, doc="size each bias plan for the displacement the vehicle "
                                                    "will achieve (its lag, rate limit and envelope, from the "
                                                    "bias already applied), not for the ideal v0 T / 2")
@@ -827,11 +832,13 @@ def _divert_factor(points: npt.NDArray[np.float64], s: GuidanceState, pred: Impa
 
 
 def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float, pred: ImpactPrediction,
-                 params: GuidanceParams) -> tuple[tuple[float, float], tuple[int, int], float] | None:
-    """The smoothest reachable footprint window of the scan: (ground point, subframe holding it, score).
+                 params: GuidanceParams, window_fraction: float = 0.0,
+                 ) -> tuple[tuple[float, float], tuple[int, int], float] | None:
+    """The smoothest reachable window of the scan: (ground point, subframe holding it, score).
 
-    None: no window can be placed or reached, or none beats the current site by
-    the hysteresis margin (the site is then kept).
+    The window is `spot_window_m` wide, or `window_fraction` of the scan's
+    width if that is more. None: no window can be placed or reached, or none
+    beats the current site by the hysteresis margin (the site is then kept).
     """
     req = scan.request
     h = req.half_width_tan
@@ -841,7 +848,8 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
         return None
     width_m = float(np.hypot(*(edges[1] - edges[0])))
     across = req.grid[1] * req.samples[1]
-    win = window_samples_for(params.spot_window_m, width_m, across)
+    window_m = max(params.spot_window_m, window_fraction * width_m)
+    win = window_samples_for(window_m, width_m, across)
     if win >= min(req.grid[0] * req.samples[0], across):
         return None  # the scan is no larger than one footprint
     sm = spot_map(scan.subframes, req, win)
@@ -855,14 +863,17 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
         score = np.asarray(score * _divert_factor(ground, s, pred, width_m / req.grid[1], params))
     allowed = np.isfinite(ground[..., 0])
     if params.reachability:
-        allowed &= reach_mask(s, ground, pred, params, tolerance_m=0.25 * params.spot_window_m)
+        allowed &= reach_mask(s, ground, pred, params, tolerance_m=0.25 * window_m)
+    inside = _inside_bound(ground, s, params)
+    if inside is not None and inside.any():
+        allowed &= inside
     current: float | None = None
     if s.site_ne_m is not None:
         d = np.hypot(ground[..., 0] - s.site_ne_m[0], ground[..., 1] - s.site_ne_m[1])
         d = np.nan_to_num(d, nan=np.inf)
         k = np.unravel_index(int(np.argmin(d)), d.shape)
         still = not params.reachability or bool(allowed[k])
-        if float(d[k]) <= 0.5 * params.spot_window_m and still:
+        if float(d[k]) <= 0.5 * window_m and still:
             current = float(score[k])
     pick = best_spot(score, allowed, current, params.hysteresis_margin)
     if pick is None:
@@ -980,8 +991,13 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
     s = replace(s, scans_accepted=s.scans_accepted + 1, last_scan_t_us=scan.t_exposure_us,
                 decisions=s.decisions + 1)
     cand = (float(centres[idx][0]), float(centres[idx][1]))
+    survey = params.survey_window_fraction > 0.0 and s.site_ne_m is None
     spot = params.spot_alt_m > 0.0 and altitude_m(vehicle) <= params.spot_alt_m and s.site_ne_m is not None
-    if spot:
+    if survey:
+        got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, params.survey_window_fraction)
+        if got is not None:
+            cand, idx, _ = got
+    elif spot:
         got = _spot_choice(s, scan, pose_exp, ground_z, pred, params)
         if got is not None:
             cand, idx, _ = got

@@ -140,3 +140,30 @@ def test_neighbourhood_max_takes_the_worst_around() -> None:
     assert out[1, 1] == 3.0 and out[0, 1] == 3.0 and out[2, 2] == 0.0
     assert np.array_equal(neighbourhood_max(sc, 0), sc)
     assert neighbourhood_max(sc, 2)[2, 2] == 3.0
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.15])
+def test_the_survey_puts_the_first_site_in_the_smooth_area(fraction: float) -> None:
+    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
+                            scan_placement="centre", survey_window_fraction=fraction,
+                            samples=(40, 40), activation_alt_m=1000.0)
+    s, cmd, _ = step(initial_state(), GuidanceInputs(0, _vehicle(0.0, 600.0), None), params)
+    req = cmd.scan_request
+    assert req is not None
+    pose = CameraPose((0.0, 0.0, -600.0), NADIR_NORTH_UP_Q)
+    # a smooth area straddling the corner of four subframes, dilute in each of them
+    scan = Scan(req, 1, int(0.05 * S), rough_scan((40, 40), 14, seed=3), pose.pos_ned_m, pose.q_wxyz)
+    s, _, _ = step(s, GuidanceInputs(S, _vehicle(1.0, 600.0), scan), params)
+    assert s.site_ne_m is not None
+    h = req.half_width_tan
+    disc = ray_to_ground(pose, req.center_tan[0] - h + 2 * h * 40.5 / 120, req.center_tan[1] - h + 2 * h * 40.5 / 120, 0.0)
+    assert disc is not None
+    pix = 2 * h * 600.0 / 120
+    centres = rays_to_ground(pose, np.array([[req.center_tan[0] + du, req.center_tan[1] + dv]
+                                             for du in (-2 * h / 3, 0, 2 * h / 3) for dv in (-2 * h / 3, 0, 2 * h / 3)]), 0.0)
+    nearest_centre = min(math.dist(s.site_ne_m, tuple(c)) for c in centres)
+    if fraction > 0.0:
+        assert math.dist(s.site_ne_m, disc) < 6 * pix  # inside the 14-sample disc
+    else:
+        assert nearest_centre < 1e-6  # without the survey: one of the nine centres, none of them in the disc
+        assert math.dist(s.site_ne_m, disc) > 14 * pix
