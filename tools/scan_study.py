@@ -12,6 +12,9 @@ hazard truth of the surface (distance of each ground point to unsafe ground):
    given fraction of the scan's width, lie in a smooth area (clearance > 5 m)?
 2. scans below 200 m on rough ground (under half of the windows within half a
    scan width of the centre safe): is the window a score ranks first safe?
+   Scores: the texture of `avgs_fsw.core.spot.spot_map`, the worst local
+   deviation, and the clearance from large shadows of
+   `avgs_fsw.core.spot.shadow_clearance` with its defaults.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ import cv2
 import numpy as np
 from scipy import ndimage as ndi
 
-from avgs_fsw.core.spot import mosaic
+from avgs_fsw.core.spot import mosaic, shadow_clearance
 from sim_bridge.scenario import load_scenario
 from sim_bridge.surface.cache import cached_surface, cached_unsafe
 
@@ -110,16 +113,12 @@ def main(root: str) -> None:
             band = "below 60 m" if o["alt"] < 60 else ("60-120 m" if o["alt"] < 120 else "120-200 m")
             tex = texture(m, w)
             lvl = float(np.median(m)) or 1.0
-            shadow = m < 0.65 * ndi.uniform_filter(m, max(1, round(2.0 / gsd)))
-            lab, nlab = ndi.label(shadow)
-            area = ndi.sum(np.ones_like(m), lab, index=np.arange(1, nlab + 1)) * gsd * gsd if nlab else np.zeros(0)
-            big = np.concatenate([[False], area >= 0.1])[lab]
-            dist = ndi.distance_transform_edt(~big) * gsd if big.any() else np.full_like(m, 99.0)
+            dist = np.minimum(shadow_clearance(m[None, None], gsd), 99.0)  # the flight software's, defaults
             k_rock = max(1, round(0.5 / gsd))
             dev = ndi.uniform_filter(np.abs(m - ndi.uniform_filter(m, 2 * k_rock + 1)) / lvl, k_rock)
-            for name, score in (("mean texture (the spot score)", tex),
+            for name, score in (("mean texture (spot_score texture)", tex),
                                 ("worst local deviation", ndi.maximum_filter(dev, w)),
-                                ("clearance from large shadows", -np.minimum(dist, 3.0) + 0.01 * tex / np.median(tex))):
+                                ("clearance from large shadows (shadow)", 1.0 - np.minimum(dist, 2.0) / 2.0 + 0.01 * tex / np.median(tex))):
                 best = np.argmin(np.where(near, score[yy, xx], np.inf))
                 low.setdefault(f"{band}: {name}", []).append(int(safe.flat[best]))
             low.setdefault(f"{band}: a window at random", []).append(float(safe[near].mean()))

@@ -52,6 +52,8 @@ from avgs_fsw.core.spot import (
     best_spot,
     level_penalty,
     neighbourhood_max,
+    shadow_clearance,
+    shadow_score,
     spot_map,
     window_samples_for,
 )
@@ -188,6 +190,18 @@ class GuidanceParams:
     spot_window_m: float = param(4.0, unit="m", min=0.1, max=1000.0,
                                  doc="width on the ground of the windows scored below `spot_alt_m` "
                                      "(the lander's footprint and a margin)")
+    spot_score: str = param("texture", choices=("texture", "shadow"),
+                            doc="below `spot_alt_m`, how windows are scored: their fine texture, or "
+                                "their distance from the nearest large shadow (avgs_fsw.core.spot)")
+    shadow_threshold: float = param(0.25, unit="1", min=0.01, max=0.99,
+                                    doc="with `spot_score = shadow`: a sample this fraction darker than "
+                                        "the mean of the 2 m around it is in shadow")
+    shadow_min_area_m2: float = param(0.1, unit="m^2", min=0.0, max=100.0,
+                                      doc="with `spot_score = shadow`: shadows at least this large count "
+                                          "(about a 0.22 m rock's under a 30 deg sun)")
+    shadow_cap_m: float = param(2.0, unit="m", min=0.1, max=100.0,
+                                doc="with `spot_score = shadow`: clearances beyond this are equally good "
+                                    "(then the texture decides)")
     survey_window_fraction: float = param(0.0, unit="1", min=0.0, max=0.5,
                                           doc="the first site is the smoothest reachable window this "
                                               "fraction of the first scan's width wide (a smooth area "
@@ -854,6 +868,10 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
         return None  # the scan is no larger than one footprint
     sm = spot_map(scan.subframes, req, win)
     score = sm.score
+    if params.spot_score == "shadow":
+        clearance = shadow_clearance(scan.subframes, width_m / across, params.shadow_threshold,
+                                     params.shadow_min_area_m2)
+        score = shadow_score(clearance, sm, params.shadow_cap_m)
     if params.spot_level_weight > 0.0:
         score = score + params.spot_level_weight * level_penalty(sm.level)
     if params.spot_neighbourhood > 0:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from scipy import ndimage
 
 from avgs_fsw.core.scan import ScanRequest
 from avgs_fsw.errors import InputError
@@ -55,6 +56,8 @@ class SpotMap:
     center_tan: npt.NDArray[np.float64]
     """(n, m, 2) tangent (u, v) of each window's centre."""
     window_samples: int
+    stride: int = 1
+    """samples between neighbouring window centres"""
 
 
 def spot_map(subframes: npt.ArrayLike, request: ScanRequest, window_samples: int,
@@ -95,7 +98,60 @@ def spot_map(subframes: npt.ArrayLike, request: ScanRequest, window_samples: int
     centre = np.empty((*score.shape, 2), dtype=np.float64)
     centre[..., 0] = u[None, :]
     centre[..., 1] = v[:, None]
-    return SpotMap(score, level / (win * win), centre, win)
+    return SpotMap(score, level / (win * win), centre, win, step)
+
+
+def shadow_clearance(subframes: npt.ArrayLike, sample_m: float, threshold: float = 0.25,
+                     min_area_m2: float = 0.1, local_m: float = 2.0) -> npt.NDArray[np.float64]:
+    """Ground distance (m) from each mosaic sample to the nearest large shadow.
+
+    Under a low sun a rock that stands high enough to matter casts a shadow
+    that grows with its height; the texture of a window adds up every small
+    rock and grain as well. A shadow here is a connected set of samples darker
+    than `threshold` below the mean of the `local_m` around them, and a large
+    one covers at least `min_area_m2` (a 0.22 m rock under a 30 deg sun casts
+    about 0.1 m^2). With none in the scan every sample is "far": infinite.
+    """
+    m = mosaic(subframes)
+    if not (math.isfinite(sample_m) and sample_m > 0.0):
+        raise InputError(f"sample size {sample_m} m: need a positive, finite size")
+    if not 0.0 < threshold < 1.0:
+        raise InputError(f"shadow threshold {threshold}: need 0 < threshold < 1")
+    k = max(1, int(round(local_m / sample_m)))
+    local = ndimage.uniform_filter(m, size=k, mode="reflect")
+    dark = m < (1.0 - threshold) * local
+    labels, count = ndimage.label(dark)
+    if count == 0:
+        return np.full(m.shape, np.inf)
+    area_m2 = np.bincount(labels.ravel())[1:] * sample_m * sample_m
+    large = np.concatenate([[False], area_m2 >= min_area_m2])[labels]
+    if not large.any():
+        return np.full(m.shape, np.inf)
+    out: npt.NDArray[np.float64] = ndimage.distance_transform_edt(~large) * sample_m
+    return out
+
+
+def shadow_score(clearance_m: npt.ArrayLike, spots: SpotMap, cap_m: float,
+                 texture_weight: float = 0.01) -> npt.NDArray[np.float64]:
+    """Window scores from the shadow clearance at each window's centre (low: far from shadows).
+
+    1 - min(clearance, cap) / cap, plus `texture_weight` times the window's
+    texture over the median window's, which orders windows equally far from
+    every shadow (all at the cap) by smoothness. Always above zero, so the
+    hysteresis of `best_spot` works as for the texture score.
+    """
+    c = np.asarray(clearance_m, dtype=np.float64)
+    if not (math.isfinite(cap_m) and cap_m > 0.0):
+        raise InputError(f"clearance cap {cap_m} m: need a positive, finite distance")
+    n, m = spots.score.shape
+    half = spots.window_samples // 2
+    ii = np.minimum(np.arange(n) * spots.stride + half, c.shape[0] - 1)
+    jj = np.minimum(np.arange(m) * spots.stride + half, c.shape[1] - 1)
+    at = c[np.ix_(ii, jj)]
+    med = float(np.median(spots.score))
+    tex = spots.score / med if math.isfinite(med) and med > 0.0 else np.zeros_like(spots.score)
+    out: npt.NDArray[np.float64] = 1.0 - np.minimum(at, cap_m) / cap_m + texture_weight * tex
+    return out
 
 
 def level_penalty(level: npt.ArrayLike) -> npt.NDArray[np.float64]:

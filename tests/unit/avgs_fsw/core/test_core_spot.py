@@ -11,7 +11,15 @@ from avgs_fsw.core.geometry import CameraPose, ray_to_ground, rays_to_ground
 from avgs_fsw.core.guidance import GuidanceInputs, GuidanceParams, Mode, initial_state, step
 from avgs_fsw.core.rotation import NADIR_NORTH_UP_Q
 from avgs_fsw.core.scan import Scan, ScanRequest
-from avgs_fsw.core.spot import best_spot, level_penalty, mosaic, spot_map, window_samples_for
+from avgs_fsw.core.spot import (
+    best_spot,
+    level_penalty,
+    mosaic,
+    shadow_clearance,
+    shadow_score,
+    spot_map,
+    window_samples_for,
+)
 from avgs_fsw.core.vehicle import VehicleState
 from avgs_fsw.errors import InputError
 from sim_bridge.camera.render import mosaic_to_subframes
@@ -167,3 +175,46 @@ def test_the_survey_puts_the_first_site_in_the_smooth_area(fraction: float) -> N
     else:
         assert nearest_centre < 1e-6  # without the survey: one of the nine centres, none of them in the disc
         assert math.dist(s.site_ne_m, disc) > 14 * pix
+
+
+def _rocky(shadows: list[tuple[int, int, int]], seed: int = 0) -> np.ndarray:
+    """A 120 x 120 mosaic of fine grain (many tiny dark specks) with square shadows (row, col, side)."""
+    rng = np.random.default_rng(seed)
+    img = 0.5 + 0.05 * (rng.random((120, 120)) - 0.5)
+    specks = rng.random((120, 120)) < 0.04  # single-sample shadows of grains: too small to count
+    img[specks] = 0.3
+    for r, c, side in shadows:
+        img[r:r + side, c:c + side] = 0.1
+    return mosaic_to_subframes(img.astype(np.float32), (3, 3), (40, 40))
+
+
+def test_shadow_clearance_counts_large_shadows_only() -> None:
+    sub = _rocky([(20, 20, 4), (90, 100, 1)])
+    # 0.1 m samples: the 4 x 4 shadow is 0.16 m^2, the single samples 0.01 m^2
+    c = shadow_clearance(sub, 0.1, threshold=0.25, min_area_m2=0.1)
+    assert c[21, 21] == 0.0
+    assert c[21, 30] == pytest.approx(0.7, abs=0.11)  # 7 samples right of the shadow's edge
+    assert c[91, 101] > 5.0  # the lone dark sample does not count
+    assert np.all(np.isinf(shadow_clearance(_rocky([]), 0.1, min_area_m2=0.1)))
+    with pytest.raises(InputError, match="sample size"):
+        shadow_clearance(sub, 0.0)
+    with pytest.raises(InputError, match="shadow threshold"):
+        shadow_clearance(sub, 0.1, threshold=1.5)
+
+
+def test_shadow_score_picks_the_window_far_from_every_large_shadow() -> None:
+    # large shadows everywhere, up to the edges, but around (60, 45)
+    shadows = [(r, c, 4) for r in range(0, 117, 12) for c in range(0, 117, 12)
+               if math.hypot(r + 2 - 60, c + 2 - 45) > 22]
+    sub = _rocky(shadows, seed=2)
+    sm = spot_map(sub, request(), window_samples=12)
+    score = shadow_score(shadow_clearance(sub, 0.1, min_area_m2=0.1), sm, cap_m=1.5)
+    assert np.all(score > 0.0)
+    pick = best_spot(score, np.ones_like(score, dtype=bool))
+    assert pick is not None
+    u, v = sm.center_tan[pick]
+    row, col = (v + 0.1) / 0.2 * 120, (u + 0.1) / 0.2 * 120
+    assert math.hypot(row - 60, col - 45) < 14  # inside the shadow-free disc (radius 22, minus the cap)
+    assert float(score[pick]) < 0.1  # at the cap: as far from the shadows as it counts
+    with pytest.raises(InputError, match="clearance cap"):
+        shadow_score(np.zeros((120, 120)), sm, cap_m=0.0)
