@@ -26,7 +26,7 @@ import logging
 import socket
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -54,7 +54,8 @@ MODES: dict[str, dict[str, Any]] = {
         "low_alt_m": 300.0,            # two scales: below 300 m, where rocks are resolved, ...
         "fom_low": "digital",          # ... the digital figure of merit finds them better
         "rule_low": "min",
-        "spot_alt_m": 200.0,           # below 200 m: the smoothest reachable footprint-sized window of the scan
+        "spot_alt_m": 200.0,           # below 200 m: the smoothest reachable footprint-sized window of the scan,
+        "spot_score": "shadow",        # ... the one furthest from the large shadows (rocks that matter)
         "point_gimbal": True,          # the gimbal points each scan (no total-field-of-view clamps)
         "site_bound": "first-scan",    # sites inside the first scan's ground, as the paper's lab runs
     },
@@ -79,11 +80,18 @@ class SilOptions:
     save_scans: bool = True
 
 
-def guidance_for_mode(scenario: Scenario, mode: str) -> dict[str, Any]:
-    """The [guidance] table the flight software gets for `mode`."""
+def guidance_for_mode(scenario: Scenario, mode: str, explicit: Iterable[str] = ()) -> dict[str, Any]:
+    """The [guidance] table the flight software gets for `mode`.
+
+    The mode's settings lie over the scenario's, and the keys in `explicit`
+    (those given on the command line, `--set guidance.KEY=VALUE`) over both.
+    """
     if mode not in MODES:
         raise UsageError(f"--mode {mode!r}: unknown (known: {', '.join(MODES)})")
-    return {**dict(scenario.guidance), **MODES[mode]}
+    table = dict(scenario.guidance)
+    out = {**table, **MODES[mode]}
+    out.update({k: table[k] for k in explicit if k in table})
+    return out
 
 
 def _toml_value(v: Any) -> str:
@@ -193,7 +201,7 @@ def run_sil(opts: SilOptions, progress: Callable[[str, bool], None] | None = Non
         scenario = load_scenario(opts.scenario, parse_overrides(opts.overrides))
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
-    guidance = guidance_for_mode(scenario, opts.mode)
+    guidance = guidance_for_mode(scenario, opts.mode, parse_overrides(opts.overrides).get("guidance", {}))
     out = opts.out or default_run_dir(opts.scenario, opts.seed, opts.mode)
     out.mkdir(parents=True, exist_ok=True)
     fsw_toml = out / "fsw.toml"

@@ -25,7 +25,7 @@ def register(sub: Any) -> None:
     p.add_argument("--gcs", default="udpout:127.0.0.1:14550", metavar="URL",
                    help="where the simulator routes MAVLink for a ground station ('none': nowhere)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="TABLE.KEY=VALUE",
-                   help="override a scenario value (repeatable)")
+                   help="override a scenario value (repeatable); guidance.KEY also overrides the mode's setting")
     p.add_argument("--no-plots", action="store_true", help="skip the pictures")
     p.add_argument("--timeout", type=float, default=600.0, help="give up after this many wall seconds")
     p.set_defaults(func=run)

@@ -175,3 +175,16 @@ def test_rows_are_committed_one_by_one(tmp_path: Path) -> None:
         campaign_db.write_row(db, {"run_index": 1, "mode": "guided", "colour": "red"})
     other.close()
     db.close()
+
+
+def test_sil_set_guidance_wins_over_the_mode() -> None:
+    from hil.sil import guidance_for_mode
+    from sim_bridge.scenario import load_scenario
+
+    sc = load_scenario("paper-lab", {"guidance": {"spot_alt_m": "120", "hysteresis_margin": "0.3"}})
+    g = guidance_for_mode(sc, "guided", ["spot_alt_m"])
+    assert float(g["spot_alt_m"]) == 120.0  # given on the command line: over the mode's 200 m
+    assert g["hysteresis_margin"] == 0.1  # only in the scenario table: the mode's setting stands
+    assert guidance_for_mode(sc, "guided")["spot_alt_m"] == 200.0
+    with pytest.raises(UsageError, match="unknown"):
+        guidance_for_mode(sc, "nomode")
