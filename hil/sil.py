@@ -54,8 +54,7 @@ MODES: dict[str, dict[str, Any]] = {
         "low_alt_m": 300.0,            # two scales: below 300 m, where rocks are resolved, ...
         "fom_low": "digital",          # ... the digital figure of merit finds them better
         "rule_low": "min",
-        "spot_alt_m": 200.0,           # below 200 m: the smoothest reachable footprint-sized window of the scan,
-        "spot_score": "shadow",        # ... the one furthest from the large shadows (rocks that matter)
+        "spot_alt_m": 200.0,           # below 200 m: the smoothest reachable footprint-sized window of the scan
         "point_gimbal": True,          # the gimbal points each scan (no total-field-of-view clamps)
         "site_bound": "first-scan",    # sites inside the first scan's ground, as the paper's lab runs
     },

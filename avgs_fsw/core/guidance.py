@@ -202,6 +202,9 @@ class GuidanceParams:
     shadow_cap_m: float = param(2.0, unit="m", min=0.1, max=100.0,
                                 doc="with `spot_score = shadow`: clearances beyond this are equally good "
                                     "(then the texture decides)")
+    shadow_texture_weight: float = param(0.01, unit="1", min=0.0, max=100.0,
+                                         doc="with `spot_score = shadow`: weight of a window's texture "
+                                             "(over the median window's) added to its shadow score")
     survey_window_fraction: float = param(0.0, unit="1", min=0.0, max=0.5,
                                           doc="the first site is the smoothest reachable window this "
                                               "fraction of the first scan's width wide (a smooth area "
@@ -871,7 +874,7 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
     if params.spot_score == "shadow":
         clearance = shadow_clearance(scan.subframes, width_m / across, params.shadow_threshold,
                                      params.shadow_min_area_m2)
-        score = shadow_score(clearance, sm, params.shadow_cap_m)
+        score = shadow_score(clearance, sm, params.shadow_cap_m, params.shadow_texture_weight)
     if params.spot_level_weight > 0.0:
         score = score + params.spot_level_weight * level_penalty(sm.level)
     if params.spot_neighbourhood > 0:
