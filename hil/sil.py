@@ -197,10 +197,11 @@ def run_sil(opts: SilOptions, progress: Callable[[str, bool], None] | None = Non
     from avgs_fsw.params import parse_overrides
 
     try:
-        scenario = load_scenario(opts.scenario, parse_overrides(opts.overrides))
+        overrides = parse_overrides(opts.overrides)
+        scenario = load_scenario(opts.scenario, overrides)
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
-    guidance = guidance_for_mode(scenario, opts.mode, parse_overrides(opts.overrides).get("guidance", {}))
+    guidance = guidance_for_mode(scenario, opts.mode, overrides.get("guidance", {}))
     out = opts.out or default_run_dir(opts.scenario, opts.seed, opts.mode)
     out.mkdir(parents=True, exist_ok=True)
     fsw_toml = out / "fsw.toml"

@@ -74,7 +74,6 @@ from avgs_fsw.params import param
 log = logging.getLogger(__name__)
 
 _US = 1_000_000
-_G0 = STANDARD_GRAVITY_MPS2
 _NEAR_NADIR_TAN = math.tan(math.radians(0.5))
 
 
@@ -321,12 +320,12 @@ class GuidanceState:
     plan: BiasPlan | None = None
     plan_start_us: int | None = None
     bias_cmd_ne_mps: tuple[float, float] | None = None
+    """The bias last commanded (what the vehicle is taken to be flying)."""
     bias_est_ne_mps: tuple[float, float] = (0.0, 0.0)
     """The bias the vehicle is estimated to have applied (its response to the commands), at `bias_est_t_us`."""
     bias_est_t_us: int | None = None
     extra_dv_mps: float = 0.0
     """Estimated delta-v spent on steering so far (the lateral accelerations of the applied bias)."""
-    """The bias last commanded (what the vehicle is taken to be flying)."""
     gimbal_yaw_deg: float | None = None
     site_bound_ne_m: tuple[float, float, float, float] | None = None
     """(north min, north max, east min, east max) sites must lie in (site_bound first-scan)."""
@@ -851,7 +850,7 @@ def _divert_factor(points: npt.NDArray[np.float64], s: GuidanceState, pred: Impa
 def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float, pred: ImpactPrediction,
                  params: GuidanceParams, window_fraction: float = 0.0,
                  ) -> tuple[tuple[float, float], tuple[int, int], float] | None:
-    """The smoothest reachable window of the scan: (ground point, subframe holding it, score).
+    """The best-scoring reachable window of the scan: (ground point, subframe holding it, score).
 
     The window is `spot_window_m` wide, or `window_fraction` of the scan's
     width if that is more. None: no window can be placed or reached, or none
@@ -1012,24 +1011,20 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
     s = replace(s, scans_accepted=s.scans_accepted + 1, last_scan_t_us=scan.t_exposure_us,
                 decisions=s.decisions + 1)
     cand = (float(centres[idx][0]), float(centres[idx][1]))
+    kept_idx = current if current is not None else (params.grid[0] // 2, params.grid[1] // 2)
     survey = params.survey_window_fraction > 0.0 and s.site_ne_m is None
     spot = params.spot_alt_m > 0.0 and altitude_m(vehicle) <= params.spot_alt_m and s.site_ne_m is not None
-    if survey:
-        got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, params.survey_window_fraction)
-        if got is not None:
-            cand, idx, _ = got
-    elif spot:
-        got = _spot_choice(s, scan, pose_exp, ground_z, pred, params)
+    if survey or spot:
+        got = _spot_choice(s, scan, pose_exp, ground_z, pred, params,
+                           params.survey_window_fraction if survey else 0.0)
         if got is not None:
             cand, idx, _ = got
         elif s.site_ne_m is not None:
-            cand = s.site_ne_m  # nothing reachable beats it: keep the site
-            idx = current if current is not None else (params.grid[0] // 2, params.grid[1] // 2)
+            cand, idx = s.site_ne_m, kept_idx  # nothing reachable beats it: keep the site
         keep = False
     if keep and s.site_ne_m is not None:
         # no subframe near the site: keep it, and look at it again next cycle
-        cand = s.site_ne_m
-        idx = current if current is not None else (params.grid[0] // 2, params.grid[1] // 2)
+        cand, idx = s.site_ne_m, kept_idx
     alt = altitude_m(vehicle)
     if math.isfinite(cand[0]) and math.isfinite(cand[1]) and s.site_ne_m is not None:
         over = _over_budget(s, cand, pred, params)
@@ -1037,8 +1032,7 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
             cyc.event("budget", f"site change refused: {over[0]:.2f} kg of steering propellant "
                                 f"estimated, budget {over[1]:.2f} kg", estimated_kg=over[0], budget_kg=over[1],
                       site_n_m=cand[0], site_e_m=cand[1])
-            cand = s.site_ne_m
-            idx = current if current is not None else (params.grid[0] // 2, params.grid[1] // 2)
+            cand, idx = s.site_ne_m, kept_idx
     refused: str | None = None
     if not (math.isfinite(cand[0]) and math.isfinite(cand[1])):
         refused = "its centre ray misses the ground"
@@ -1211,7 +1205,7 @@ def _track_bias(s: GuidanceState, now_us: int, alt_m: float, params: GuidancePar
 
 def extra_propellant_kg(dv_mps: float, params: GuidanceParams) -> float:
     """Propellant for an extra delta-v `dv_mps` (rocket equation at `vehicle_mass_kg`, `isp_s`)."""
-    return params.vehicle_mass_kg * (1.0 - math.exp(-max(dv_mps, 0.0) / (params.isp_s * _G0)))
+    return params.vehicle_mass_kg * (1.0 - math.exp(-max(dv_mps, 0.0) / (params.isp_s * STANDARD_GRAVITY_MPS2)))
 
 
 def _plan_cost_mps(s: GuidanceState, site: tuple[float, float], pred: ImpactPrediction,
