@@ -218,3 +218,31 @@ def test_shadow_score_picks_the_window_far_from_every_large_shadow() -> None:
     assert float(score[pick]) < 0.1  # at the cap: as far from the shadows as it counts
     with pytest.raises(InputError, match="clearance cap"):
         shadow_score(np.zeros((120, 120)), sm, cap_m=0.0)
+
+
+@pytest.mark.parametrize("bounded", [False, True])
+def test_the_spot_choice_keeps_to_the_site_bound(bounded: bool) -> None:
+    from dataclasses import replace
+
+    from avgs_fsw.core.guidance import _spot_choice
+    from avgs_fsw.core.impact import ImpactPrediction
+
+    params = GuidanceParams(fom="gradient", rule="min", spot_alt_m=100.0, spot_window_m=2.0, samples=(40, 40),
+                            site_bound="first-scan" if bounded else "none")
+    pose = CameraPose((0.0, 0.0, -60.0), NADIR_NORTH_UP_Q)
+    req = request(half=0.1)
+    scan = Scan(req, 1, 0, rough_scan((75, 30), 9, seed=4), pose.pos_ned_m, pose.q_wxyz)
+    disc = ray_to_ground(pose, -0.1 + 0.2 * 30.5 / 120, -0.1 + 0.2 * 75.5 / 120, 0.0)
+    assert disc is not None
+    # a bound (north min, north max, east min, east max) that leaves the smooth disc outside
+    n, e = disc
+    box = (n + 2.0, n + 8.0, e + 2.0, e + 8.0) if n < 0 else (n - 8.0, n - 2.0, e + 2.0, e + 8.0)
+    s = replace(initial_state(), site_ne_m=(0.0, 0.0), site_bound_ne_m=box)
+    pred = ImpactPrediction((0.0, 0.0), 10.0, 5.0, 0.0, 0.0, 0.0)
+    got = _spot_choice(s, scan, pose, 0.0, pred, params)
+    assert got is not None
+    site = got[0]
+    if bounded:
+        assert box[0] <= site[0] <= box[1] and box[2] <= site[1] <= box[3]
+    else:
+        assert math.dist(site, disc) < 1.0  # unbounded: the smooth disc itself
