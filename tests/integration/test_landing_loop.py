@@ -653,7 +653,10 @@ def test_stale_vehicle_state_never_steers(landing_programs: Any, tmp_path: Path)
     progs = landing_programs
     drop_s = 20  # vehicle time; the guidance decides from 10 s on (below 1000 m)
     sim_port, zp = free_port(), free_port(socket.SOCK_STREAM)
-    config = progs.write_config(tmp_path, executive={"link_timeout_s": 1.0})
+    # The simulator waits up to its lockstep timeout (1 s) for a cycle the flight software cannot run
+    # without a position; a link timeout above that keeps the link up through the wait, so the first
+    # fallback is for the stale state and not for a silent link.
+    config = progs.write_config(tmp_path, executive={"link_timeout_s": 3.0})
     with PositionDropProxy(sim_port, drop_s * 1000) as proxy:
         sim = progs.start_sim(tmp_path, mavlink=f"udpin:127.0.0.1:{sim_port}", zenoh_port=zp, seed=3,
                               sets=["run.lockstep_timeout_s=1.0"])
