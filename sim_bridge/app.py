@@ -188,8 +188,11 @@ class World:
         self.start = draw_start(scenario.initial, self.surface.center_ne_m, self.rng["start"])
         off = unguided_offset_ne_m(scenario, self.start)
         ne = (self.start.aim_ne_m[0] - off[0], self.start.aim_ne_m[1] - off[1])
-        state = _start_state(scenario.lander, self.start, ne, self.surface.height_at(*ne))
-        self.lander = Lander(scenario.lander, self.surface.height_at, self.rng["wind"], state=state)
+        # The ground the lander flies over is the one the camera shows: beyond the grid, mirrored or not.
+        self.mirror = scenario.camera.outside == "mirror"
+        self.height_at = self.surface.mirrored_height_at if self.mirror else self.surface.height_at
+        state = _start_state(scenario.lander, self.start, ne, self.height_at(*ne))
+        self.lander = Lander(scenario.lander, self.height_at, self.rng["wind"], state=state)
         self.gimbal = GimbalState()
         self.gimbal_cmd: GimbalCommand | None = None
         self.gimbal_target: tuple[float, float, bool] | None = None  # earth-frame pointing held
@@ -205,14 +208,14 @@ class World:
 
     def _record(self, force: bool = False) -> None:
         s = self.lander.state
-        self.trajectory.add(s, self.surface.height_at(s.pos_ned_m[0], s.pos_ned_m[1]), force)
+        self.trajectory.add(s, self.height_at(s.pos_ned_m[0], s.pos_ned_m[1]), force)
 
     def camera_q(self, body_q: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
         return camera_attitude(body_q, self.gimbal, self.scenario.gimbal)
 
     def vehicle_state(self) -> VehicleState:
         """What navigation reports now (with the scenario's noise), camera attitude included."""
-        sol = navigate(self.lander.state, self.scenario.lander, self.surface.height_at,
+        sol = navigate(self.lander.state, self.scenario.lander, self.height_at,
                        self.scenario.navigation, self.rng["navigation"])
         vs = to_vehicle_state(sol)
         return dataclasses.replace(vs, gimbal_q_wxyz=self.camera_q(vs.att_q_wxyz))
@@ -276,7 +279,7 @@ class World:
 
     def judge(self) -> TouchdownReport:
         return judge_touchdown(self.lander.state, self.surface, self.scenario.touchdown,
-                               hazard_params=self.scenario.hazard)
+                               hazard_params=self.scenario.hazard, mirror=self.mirror)
 
 
 @dataclass(frozen=True, slots=True)

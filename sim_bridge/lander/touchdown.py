@@ -84,10 +84,25 @@ def _default_metrics(surface: Any, north_m: float, east_m: float, hazard_params:
     return result
 
 
+def _mirrored_metrics(surface: Any, north_m: float, east_m: float, hazard_params: Any) -> FootprintMetricsLike:
+    from sim_bridge.surface.hazard import HazardParams, footprint_metrics
+
+    hp = hazard_params if hazard_params is not None else HazardParams()
+    result: FootprintMetricsLike = footprint_metrics(surface, north_m, east_m, hp, mirror=True)
+    return result
+
+
 def judge_touchdown(touchdown: Touchdown | LanderState, surface: Any,
                     limits: TouchdownLimits | None = None, *, hazard_params: Any = None,
-                    metrics_fn: MetricsFn | None = None) -> TouchdownReport:
-    """Judge a touchdown on `surface` against `limits`; every limit violated is a reason."""
+                    metrics_fn: MetricsFn | None = None, mirror: bool = False) -> TouchdownReport:
+    """Judge a touchdown on `surface` against `limits`; every limit violated is a reason.
+
+    With `mirror` the world beyond the surface grid is its terrain mirrored at
+    the edges (what the camera renders with ``camera.outside = "mirror"`` and
+    the lander flies over): a touchdown there is judged on that ground, and
+    being off the grid is no reason. Without it, the grid is all the world
+    there is and a touchdown off it, or a footprint partly off it, is unsafe.
+    """
     if isinstance(touchdown, LanderState):
         if touchdown.touchdown is None:
             raise SimError("judge_touchdown: the lander has not touched down")
@@ -95,7 +110,7 @@ def judge_touchdown(touchdown: Touchdown | LanderState, surface: Any,
     else:
         td = touchdown
     lim = limits if limits is not None else TouchdownLimits()
-    fn = metrics_fn if metrics_fn is not None else _default_metrics
+    fn = metrics_fn if metrics_fn is not None else _mirrored_metrics if mirror else _default_metrics
     north, east = td.pos_ned_m[0], td.pos_ned_m[1]
     reasons: list[str] = []
     try:
@@ -121,9 +136,9 @@ def judge_touchdown(touchdown: Touchdown | LanderState, surface: Any,
     elif obstacle > lim.obstacle_limit_m:
         reasons.append(f"obstacle {obstacle:.2f} m > {lim.obstacle_limit_m:.2f} m")
     contains = getattr(surface, "contains", None)
-    if contains is not None and not contains(north, east):
+    if not mirror and contains is not None and not contains(north, east):
         reasons.append(f"outside the surface at north {north:.1f} m, east {east:.1f} m")
-    elif not complete:
+    elif not mirror and not complete:
         reasons.append("footprint partly off the surface")
     if td.propellant_kg <= 0.0:
         reasons.append("propellant exhausted before touchdown")

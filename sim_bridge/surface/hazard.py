@@ -44,7 +44,7 @@ import numpy.typing as npt
 
 from avgs_fsw.params import param
 from sim_bridge.errors import SurfaceError
-from sim_bridge.surface.model import Surface
+from sim_bridge.surface.model import Surface, reflect_indices
 
 log = logging.getLogger(__name__)
 
@@ -201,7 +201,7 @@ def hazard_map(surface: Surface, params: HazardParams | None = None) -> HazardMa
 
 
 def footprint_metrics(surface: Surface, north_m: float, east_m: float,
-                      params: HazardParams | None = None) -> FootprintMetrics:
+                      params: HazardParams | None = None, *, mirror: bool = False) -> FootprintMetrics:
     """Slope and largest obstacle under a footprint centred at a point (which need not be a grid node).
 
     The slope is that of the least-squares plane of the samples within the
@@ -209,8 +209,14 @@ def footprint_metrics(surface: Surface, north_m: float, east_m: float,
     those samples, each above its own footprint's plane: the quantity
     `hazard_map` computes, here evaluated exactly at one point. The residual
     above the point's own plane is reported too (`plane_residual_m`).
+
+    With `mirror`, the ground beyond the grid is the terrain mirrored at its
+    edges (`Surface.fold`, the world the camera renders with
+    ``camera.outside = "mirror"``): a point anywhere has a complete footprint.
     """
     p = params or HazardParams()
+    if mirror:
+        return _mirrored_footprint_metrics(surface, north_m, east_m, p)
     s = surface.spacing_m
     r = p.footprint_radius_m
     u, v, mask, k = _disc(r / s)
@@ -243,3 +249,36 @@ def footprint_metrics(surface: Surface, north_m: float, east_m: float,
     residual, _, _ = _fields(np.ascontiguousarray(surface.heights_m[w0:w1 + 1, x0:x1 + 1]), s, mask, u, v, k)
     obstacle = float(residual[ii[inside] - w0, jj[inside] - x0].max())
     return FootprintMetrics(slope, obstacle, int(z.size), bool(complete), plane_residual)
+
+
+def _mirrored_footprint_metrics(surface: Surface, north_m: float, east_m: float,
+                                p: HazardParams) -> FootprintMetrics:
+    """`footprint_metrics` on the mirrored world: the heights around the point gathered by reflection."""
+    s = surface.spacing_m
+    r = p.footprint_radius_m
+    u, v, mask, k = _disc(r / s)
+    if k < 1:
+        raise SurfaceError(f"the footprint (radius {r:g} m) is smaller than one grid spacing ({s:g} m)")
+    fn, fe = surface.fold(north_m, east_m)
+    ci, cj = surface.to_index(fn, fe)
+    rs = r / s
+    i0, i1 = int(math.ceil(ci - rs - 1e-9)), int(math.floor(ci + rs + 1e-9))
+    j0, j1 = int(math.ceil(cj - rs - 1e-9)), int(math.floor(cj + rs + 1e-9))
+    w0, x0 = i0 - 3 * k, j0 - 3 * k
+    ri = reflect_indices(np.arange(w0, i1 + 3 * k + 1), surface.shape[0])
+    rj = reflect_indices(np.arange(x0, j1 + 3 * k + 1), surface.shape[1])
+    patch = np.ascontiguousarray(surface.heights_m[np.ix_(ri, rj)])
+    ii, jj = np.meshgrid(np.arange(i0, i1 + 1), np.arange(j0, j1 + 1), indexing="ij")
+    dn = (ii - ci) * s
+    de = (jj - cj) * s
+    inside = dn * dn + de * de <= r * r * (1 + 1e-9)
+    z = patch[ii[inside] - w0, jj[inside] - x0].astype(np.float64)
+    if z.size < 3:
+        raise SurfaceError(f"only {z.size} samples under the footprint at ({north_m:.2f}, {east_m:.2f}) m")
+    a = np.column_stack([np.ones(z.size), dn[inside], de[inside]])
+    coef, *_ = np.linalg.lstsq(a, z, rcond=None)
+    plane_residual = float((z - a @ coef).max())
+    slope = math.degrees(math.atan(math.hypot(coef[1], coef[2])))
+    residual, _, _ = _fields(patch, s, mask, u, v, k)
+    obstacle = float(residual[ii[inside] - w0, jj[inside] - x0].max())
+    return FootprintMetrics(slope, obstacle, int(z.size), True, plane_residual)

@@ -56,6 +56,21 @@ class Surface:
         i, j = self.to_index(north_m, east_m)
         return 0.0 <= i <= self.shape[0] - 1 and 0.0 <= j <= self.shape[1] - 1
 
+    def fold(self, north_m: float, east_m: float) -> tuple[float, float]:
+        """The point of the grid a point of the mirrored world stands for (itself on the grid).
+
+        Beyond an edge the world is the terrain mirrored about the edge samples
+        (as OpenCV's BORDER_REFLECT_101, which the camera renders with), and
+        again past the far edge of the mirror image, without end.
+        """
+        i, j = self.to_index(north_m, east_m)
+        fi, fj = _reflect_101(i, self.shape[0]), _reflect_101(j, self.shape[1])
+        return (self.origin_ne_m[0] + fi * self.spacing_m, self.origin_ne_m[1] + fj * self.spacing_m)
+
+    def mirrored_height_at(self, north_m: float, east_m: float) -> float:
+        """Bilinear height at a point of the mirrored world (`fold`): the ground the camera shows."""
+        return self.height_at(*self.fold(north_m, east_m))
+
     def height_at(self, north_m: float, east_m: float) -> float:
         """Bilinear height at a point; outside the grid, the nearest edge sample."""
         i, j = self.to_index(north_m, east_m)
@@ -66,3 +81,23 @@ class Surface:
         h = self.heights_m
         return float((1 - fi) * ((1 - fj) * h[i0, j0] + fj * h[i0, j0 + 1])
                      + fi * ((1 - fj) * h[i0 + 1, j0] + fj * h[i0 + 1, j0 + 1]))
+
+
+def _reflect_101(x: float, n: int) -> float:
+    """Fractional index `x` reflected into 0 .. n - 1 about the edge samples (period 2 (n - 1))."""
+    if n < 2:
+        return 0.0
+    period = 2.0 * (n - 1)
+    r = float(x) % period
+    return period - r if r > n - 1 else r
+
+
+def reflect_indices(idx: npt.ArrayLike, n: int) -> npt.NDArray[np.intp]:
+    """Integer indices reflected into 0 .. n - 1 as `_reflect_101` (mirror without repeating the edge)."""
+    a = np.asarray(idx, dtype=np.int64)
+    if n < 2:
+        return np.zeros(a.shape, dtype=np.intp)
+    period = 2 * (n - 1)
+    r = np.mod(a, period)
+    out: npt.NDArray[np.intp] = np.where(r > n - 1, period - r, r).astype(np.intp)
+    return out

@@ -130,3 +130,21 @@ def test_a_rock_under_the_footprint_is_named() -> None:
     r = judge_touchdown(_td(), rocky)
     assert r.verdict == "unsafe"
     assert len(r.reasons) == 1 and r.reasons[0].startswith("obstacle 0.")
+
+
+def test_on_the_mirrored_world_a_touchdown_off_the_grid_is_judged_on_the_mirrored_ground() -> None:
+    pytest.importorskip("sim_bridge.surface.hazard")
+    h = np.zeros((101, 101), np.float32)
+    h[53, 96] = 0.31  # a 0.31 m rock at north 3 m, east 46 m: 4 m inside the east edge (50 m)
+    rocky = Surface(h, np.ones_like(h), 1.0, (-50.0, -50.0))
+    mirrored = judge_touchdown(_td(north=3.0, east=54.0), rocky, mirror=True)  # its mirror image
+    assert mirrored.verdict == "unsafe" and len(mirrored.reasons) == 1, mirrored.reasons
+    assert mirrored.reasons[0].startswith("obstacle 0.")
+    assert (mirrored.north_m, mirrored.east_m) == (3.0, 54.0)  # reported where it came down
+    clear = judge_touchdown(_td(north=-20.0, east=58.0), rocky, mirror=True)
+    assert clear.verdict == "safe", clear.reasons
+    straddling = judge_touchdown(_td(north=-20.0, east=49.9), rocky, mirror=True)
+    assert straddling.verdict == "safe", straddling.reasons
+    # the grid alone: the same touchdowns are off it
+    assert judge_touchdown(_td(north=-20.0, east=58.0), rocky).reasons[-1].startswith("outside the surface")
+    assert judge_touchdown(_td(north=-20.0, east=49.9), rocky).reasons == ("footprint partly off the surface",)

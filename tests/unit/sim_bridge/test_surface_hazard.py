@@ -154,3 +154,41 @@ def test_safe_fraction_within_a_square() -> None:
     hm = hazard_map(s)
     assert hm.safe_fraction_within(s, 5.0) == 1.0
     assert hm.safe_fraction_within(s, 9.0) < 1.0
+
+
+def test_the_mirrored_world_beyond_the_grid_is_the_camera_s() -> None:
+    import cv2
+
+    rng = np.random.default_rng(4)
+    z = rng.normal(0.0, 0.1, (41, 61)).astype(np.float32)
+    surf = Surface(z, np.ones_like(z), 0.5, (-10.0, -15.0))
+    # fold: on the grid a point is itself; beyond an edge, its mirror image about the edge samples
+    assert surf.fold(1.3, -2.7) == pytest.approx((1.3, -2.7))
+    assert surf.fold(12.0, -15.5) == pytest.approx((8.0, -14.5))
+    assert surf.fold(-10.0 - 21.0, 15.0 + 31.0) == pytest.approx((10.0 - 1.0, -15.0 + 1.0))
+    # heights there are what OpenCV's BORDER_REFLECT_101 (the renderer's "mirror") gives
+    pts = [(12.3, 3.1), (-13.7, -17.2), (4.0, 16.4), (-30.0, 40.0)]
+    for n, e in pts:
+        i, j = surf.to_index(n, e)
+        want = cv2.remap(z, np.array([[j]], np.float32), np.array([[i]], np.float32), cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REFLECT_101)[0, 0]
+        assert surf.mirrored_height_at(n, e) == pytest.approx(float(want), abs=1e-5), (n, e)
+    assert surf.height_at(12.3, 3.1) == pytest.approx(surf.height_at(10.0, 3.1))  # the grid alone: the edge
+
+
+def test_mirrored_footprint_metrics_match_the_grid_s_inside_and_the_folded_point_s_beyond() -> None:
+    surf = build_surface("rock-field", 7, {"size_m": 40.0, "spacing_m": 0.1, "rock_abundance": 0.2})
+    n0, e0 = surf.origin_ne_m
+    size_n, size_e = surf.size_m
+    inner = (n0 + 11.3, e0 + 17.9)
+    a, b = footprint_metrics(surf, *inner), footprint_metrics(surf, *inner, mirror=True)
+    assert (b.slope_deg, b.max_obstacle_m, b.samples) == (a.slope_deg, a.max_obstacle_m, a.samples)
+    beyond = (n0 + size_n + 12.0, e0 - 9.0)  # mirrors to 12 m inside the north edge, 9 m inside the west one
+    folded = surf.fold(*beyond)
+    assert folded == pytest.approx((n0 + size_n - 12.0, e0 + 9.0))
+    a, b = footprint_metrics(surf, *folded), footprint_metrics(surf, *beyond, mirror=True)
+    assert b.slope_deg == pytest.approx(a.slope_deg, abs=1e-9)
+    assert b.max_obstacle_m == pytest.approx(a.max_obstacle_m, abs=1e-6)
+    edge = footprint_metrics(surf, n0 + size_n - 0.2, e0 + 20.0, mirror=True)
+    assert edge.complete and math.isfinite(edge.max_obstacle_m)
+    assert not footprint_metrics(surf, n0 + size_n - 0.2, e0 + 20.0).complete
