@@ -189,19 +189,30 @@ def ensure_hazard_mask(spec: CampaignSpec, surface_seed: int, campaign_dir: Path
 
 
 class HazardLookup:
-    """Safe or not at a point, from a saved mask (nearest grid node)."""
+    """Safe or not at a point, from a saved mask (nearest grid node).
 
-    def __init__(self, path: Path) -> None:
+    With `mirror` (the scenario's camera sees, and the lander flies over, the
+    terrain mirrored beyond the grid) a point off the grid is looked up at the
+    grid point it mirrors; without, it is unsafe.
+    """
+
+    def __init__(self, path: Path, mirror: bool = False) -> None:
         with np.load(path) as z:
             self.unsafe = np.asarray(z["unsafe"], dtype=bool)
             self.origin = (float(z["origin_ne_m"][0]), float(z["origin_ne_m"][1]))
             self.spacing = float(z["spacing_m"])
+        self.mirror = mirror
 
     def safe(self, n: float | None, e: float | None) -> bool | None:
         if n is None or e is None or not (math.isfinite(n) and math.isfinite(e)):
             return None
         i = int(round((n - self.origin[0]) / self.spacing))
         j = int(round((e - self.origin[1]) / self.spacing))
+        if self.mirror:
+            from sim_bridge.surface.model import reflect_indices
+
+            i = int(reflect_indices(i, self.unsafe.shape[0]))
+            j = int(reflect_indices(j, self.unsafe.shape[1]))
         if not (0 <= i < self.unsafe.shape[0] and 0 <= j < self.unsafe.shape[1]):
             return False
         return not bool(self.unsafe[i, j])
@@ -608,7 +619,8 @@ def run_campaign(spec: CampaignSpec, campaign_dir: Path, *, workers: int | None 
 
         def lookup_for(surface_seed: int) -> HazardLookup:
             if surface_seed not in lookups:
-                lookups[surface_seed] = HazardLookup(ensure_hazard_mask(spec, surface_seed, campaign_dir))
+                mirror = load_spec_scenario(spec).camera.outside == "mirror"
+                lookups[surface_seed] = HazardLookup(ensure_hazard_mask(spec, surface_seed, campaign_dir), mirror)
             return lookups[surface_seed]
 
         if todo:

@@ -188,3 +188,21 @@ def test_sil_set_guidance_wins_over_the_mode() -> None:
     assert guidance_for_mode(sc, "guided")["spot_alt_m"] == 200.0
     with pytest.raises(UsageError, match="unknown"):
         guidance_for_mode(sc, "nomode")
+
+
+def test_the_hazard_lookup_folds_points_off_the_grid_on_the_mirrored_world(tmp_path: Path) -> None:
+    import numpy as np
+
+    from avgs_fsw.oracle import save_hazard_mask
+    from hil.campaign import HazardLookup
+
+    unsafe = np.zeros((11, 21), dtype=bool)
+    unsafe[8, 18] = True  # north 8 m, east 18 m on a 1 m grid from the origin
+    path = save_hazard_mask(tmp_path / "mask.npz", unsafe, (0.0, 0.0), 1.0)
+    grid, mirrored = HazardLookup(path), HazardLookup(path, mirror=True)
+    assert grid.safe(8.0, 18.0) is False and mirrored.safe(8.0, 18.0) is False
+    assert grid.safe(8.0, 22.0) is False  # off the grid: unsafe
+    assert mirrored.safe(8.0, 22.0) is False  # the mirror image of (8, 18) about the east edge (20 m)
+    assert mirrored.safe(8.0, 23.0) is True and mirrored.safe(-3.0, 5.0) is True
+    assert mirrored.safe(12.0, 18.0) is False  # past the north edge (10 m), the image of (8, 18)
+    assert grid.safe(None, 1.0) is None and mirrored.safe(math.nan, 1.0) is None
