@@ -51,6 +51,7 @@ from avgs_fsw.core.guidance import (
     place_for_exposure,
     step,
 )
+from avgs_fsw.core.navfilter import PositionFilter
 from avgs_fsw.core.scan import Scan, ScanRequest
 from avgs_fsw.core.vehicle import VehicleState
 from avgs_fsw.link.mavlink import FswLink
@@ -152,6 +153,8 @@ class Executive:
         self._stop = False
         self._refused_seen = _refused_frames(camera)
         self._stale_seen_s: float | None = None
+        if guidance.nav_filter_tau_s > 0.0 and hasattr(link, "position_filter"):
+            link.position_filter = PositionFilter(guidance.nav_filter_tau_s)
 
     # -- the loop ---------------------------------------------------------------
 

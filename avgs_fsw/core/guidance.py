@@ -124,6 +124,9 @@ class GuidanceParams:
                                          doc="highest thrust acceleration in the prediction")
     state_timeout_s: float = param(0.5, unit="s", min=0.0, max=60.0,
                                    doc="vehicle state older than this is stale")
+    nav_filter_tau_s: float = param(0.0, unit="s", min=0.0, max=60.0,
+                                    doc="time constant of the complementary filter on the navigation "
+                                        "position (avgs_fsw.core.navfilter); 0: the fixes as they come")
     scan_timeout_s: float = param(2.5, unit="s", min=0.0, max=60.0,
                                   doc="a request unanswered for this long is late; it is asked again")
     scan_max_age_s: float = param(2.5, unit="s", min=0.0, max=60.0,

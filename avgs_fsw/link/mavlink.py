@@ -34,6 +34,7 @@ from typing import Any, Literal
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from avgs_fsw.core.navfilter import PositionFilter
 from avgs_fsw.core.rotation import Quat, quat_multiply, quat_normalize, quat_to_euler
 from avgs_fsw.core.vehicle import VehicleState
 from avgs_fsw.errors import AvgsError
@@ -783,6 +784,8 @@ class FswLink:
         )
         self._mav = self._sender.mav
         self._assembly = _Assembly()
+        self.position_filter: PositionFilter | None = None
+        """Applied to every position fix as it arrives (the executive sets it from the guidance)."""
         self._state_cache: VehicleState | None = None
         self._state_dirty = False
         self._vehicle_t_us: int | None = None
@@ -858,7 +861,10 @@ class FswLink:
                 self._rx_invalid += 1
                 return None
             t_us = msg.time_boot_ms * 1000
-            lp = LocalPosition(t_us, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+            pos, vel = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
+            if self.position_filter is not None:
+                pos = self.position_filter.update(t_us, pos, vel)
+            lp = LocalPosition(t_us, pos, vel)
             self._note_time(t_us)
             self._set("position", lp, t_us, now)
             return lp

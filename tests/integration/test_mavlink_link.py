@@ -670,3 +670,38 @@ def test_state_over_tcp() -> None:
         assert sim.wait_for_cycle_marker(1, 2.0)
     finally:
         _close_all(fsw, sim)
+
+
+def test_the_link_filters_positions_when_given_a_filter() -> None:
+    from avgs_fsw.core.navfilter import PositionFilter
+
+    sim, fsw = _pair()
+    try:
+        fsw.position_filter = PositionFilter(2.0)
+        first = _state(2_000_000, pos_ned_m=(10.0, 0.0, -800.0), vel_ned_mps=(0.0, 0.0, 0.0))
+        assert sim.publish_state(first, force=True)
+        assert _fsw_wait_state(fsw, first.t_us).pos_ned_m == pytest.approx((10.0, 0.0, -800.0), abs=1e-4)
+        jump = _state(2_020_000, pos_ned_m=(12.0, 0.0, -800.0), vel_ned_mps=(0.0, 0.0, 0.0))
+        assert sim.publish_state(jump, force=True)
+        got = _fsw_wait_state(fsw, jump.t_us)
+        # pulled by dt / tau = 0.01 of the 2 m jump, not taken whole; the velocity as it came
+        assert got.pos_ned_m == pytest.approx((10.02, 0.0, -800.0), abs=1e-3)
+        assert got.vel_ned_mps == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
+    finally:
+        _close_all(fsw, sim)
+
+
+def test_the_executive_gives_the_link_the_guidance_s_position_filter() -> None:
+    from avgs_fsw.camera.replay import ReplayCameraDriver
+    from avgs_fsw.core.guidance import GuidanceParams
+    from avgs_fsw.core.navfilter import PositionFilter
+    from avgs_fsw.executive import Executive
+
+    sim, fsw = _pair()
+    try:
+        Executive(fsw, ReplayCameraDriver(), GuidanceParams())
+        assert fsw.position_filter is None  # off by default: the fixes as they come
+        Executive(fsw, ReplayCameraDriver(), GuidanceParams(nav_filter_tau_s=3.0))
+        assert isinstance(fsw.position_filter, PositionFilter) and fsw.position_filter.tau_s == 3.0
+    finally:
+        _close_all(fsw, sim)
