@@ -1,0 +1,98 @@
+"""How far off the flight software's ground is, and the scan study again on registered truth.
+
+    python tools/scan_register.py DIR [MAX_ALT_M]     (DIR as for tools/scan_study.py)
+
+The guidance maps each scan to the ground with the navigation pose at its
+exposure; `tools/scan_study.py` compares the scans with the hazard truth
+through that same mapping, so its answers carry the navigation error. Here
+every scan below MAX_ALT_M (default 120 m) is registered to the truth: the
+shaded true surface (`sim_bridge.surface.shading.shade`, the radiance the
+camera renders) is sampled through the flight software's mapping and the
+offset that best lines it up with the scan is found by phase correlation.
+Printed: the offsets on the ground (the flight software's mapping error),
+the correlation of scan and truth before and after, and, on rough ground
+(under half of the windows safe), how often the first-ranked 4 m window of
+the texture and the shadow spot scores is safe on the registered truth.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import cv2
+import numpy as np
+from scan_study import load_scans
+from scipy import ndimage as ndi
+
+from avgs_fsw.core.spot import shadow_clearance
+from sim_bridge.scenario import load_scenario
+from sim_bridge.surface.cache import cached_surface, cached_unsafe
+from sim_bridge.surface.shading import shade
+
+
+def main(root: str, max_alt_m: float) -> None:
+    sc = load_scenario("paper-lab")
+    surf = cached_surface(sc.surface_preset, sc.surface_params, 1)
+    unsafe = cached_unsafe(surf, sc.surface_preset, sc.surface_params, 1, sc.hazard)
+    rad = shade(surf, sc.sun.sun())
+    clear = (ndi.distance_transform_edt(~unsafe) * surf.spacing_m).astype(np.float32)
+    o, s = surf.origin_ne_m, surf.spacing_m
+    offsets, before, after = [], [], []
+    ranked: dict[tuple[str, str], list[float]] = {}
+    for ob in load_scans(root):
+        if ob["alt"] > max_alt_m:
+            continue
+        m = ob["m"].astype(np.float64)
+        n = m.shape[0]
+        yy, xx = np.mgrid[0:n, 0:n].astype(np.float32)
+        pts = np.stack([xx + 0.5, yy + 0.5], -1).reshape(1, -1, 2).astype(np.float64)
+        ne = cv2.perspectiveTransform(pts, ob["H"])[0].reshape(n, n, 2)
+        mi = ((ne[..., 0] - o[0]) / s).astype(np.float32)
+        mj = ((ne[..., 1] - o[1]) / s).astype(np.float32)
+        truth = cv2.remap(rad, mj, mi, cv2.INTER_LINEAR).astype(np.float64)
+        (dx, dy), _ = cv2.phaseCorrelate(truth / max(truth.mean(), 1e-9), m / m.mean(),
+                                         cv2.createHanningWindow((n, n), cv2.CV_64F))
+        mi2 = cv2.remap(mi, xx - np.float32(dx), yy - np.float32(dy), cv2.INTER_LINEAR)
+        mj2 = cv2.remap(mj, xx - np.float32(dx), yy - np.float32(dy), cv2.INTER_LINEAR)
+        registered = cv2.remap(rad, mj2, mi2, cv2.INTER_LINEAR).astype(np.float64)
+        edge = cv2.perspectiveTransform(np.array([[[0.0, n / 2], [n, n / 2]]]), ob["H"])[0]
+        gsd = float(np.hypot(*(edge[1] - edge[0]))) / n
+        offsets.append(float(np.hypot(dx, dy)) * gsd)
+        if truth.std() > 0:
+            before.append(float(np.corrcoef(m.ravel(), truth.ravel())[0, 1]))
+        if registered.std() > 0:
+            after.append(float(np.corrcoef(m.ravel(), registered.ravel())[0, 1]))
+        cl = cv2.remap(clear, mj2, mi2, cv2.INTER_NEAREST)
+        step = 4
+        gy, gx = np.mgrid[0:n:step, 0:n:step]
+        w = max(2, round(4.0 / gsd))
+        near = (np.hypot(gx - n / 2, gy - n / 2) <= n / 2) & (gy >= w // 2) & (gy < n - w // 2) \
+            & (gx >= w // 2) & (gx < n - w // 2)
+        safe = cl[gy, gx] > 0.0
+        if not near.any() or safe[near].mean() >= 0.5:
+            continue
+        band = "below 40 m" if ob["alt"] < 40 else ("40-70 m" if ob["alt"] < 70 else f"70-{max_alt_m:g} m")
+        g = np.zeros_like(m)
+        g[:-1] += np.abs(np.diff(m, axis=0))
+        g[:, :-1] += np.abs(np.diff(m, axis=1))
+        tex = ndi.uniform_filter(g, w) / np.maximum(ndi.uniform_filter(m, w), 1e-9)
+        dist = np.minimum(shadow_clearance(m[None, None], gsd), 99.0)
+        for name, score in (("texture (spot_score texture)", tex),
+                            ("shadow (spot_score shadow)", 1.0 - np.minimum(dist, 2.0) / 2.0
+                             + 0.01 * tex / np.median(tex))):
+            best = np.argmin(np.where(near, score[gy, gx], np.inf))
+            ranked.setdefault((band, name), []).append(float(safe.flat[best]))
+        ranked.setdefault((band, "a window at random"), []).append(float(safe[near].mean()))
+    off = np.array(offsets)
+    print(f"{off.size} scans below {max_alt_m:g} m")
+    print(f"the flight software's ground, off the truth by: median {np.median(off):.2f} m, "
+          f"90th percentile {np.percentile(off, 90):.2f} m")
+    print(f"correlation of scan and truth: median {np.median(before):.2f} as mapped, "
+          f"{np.median(after):.2f} registered")
+    print("rough ground, registered truth: the first-ranked window is safe")
+    for (band, name), v in sorted(ranked.items()):
+        print(f"  {band:12s} {name:32s} {np.mean(v):6.1%} of {len(v)}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], float(sys.argv[2]) if len(sys.argv) > 2 else 120.0)
