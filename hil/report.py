@@ -89,8 +89,14 @@ def rates_figure(summary: Mapping[str, Any], path: Path) -> Path:
 
 
 def _background(ident: Mapping[str, Any], bounds: tuple[float, float, float, float], max_px: int = 900
-                ) -> tuple[Any, Any, tuple[float, float, float, float]] | None:
-    """Shaded surface and unsafe mask over `bounds` (n0, n1, e0, e1), downsampled; None if unavailable."""
+                ) -> tuple[Any, Any, tuple[float, float, float, float], tuple[float, float, float, float] | None] | None:
+    """Shaded surface, unsafe mask and extent over `bounds` (n0, n1, e0, e1), downsampled; None if unavailable.
+
+    Where the scenario's camera shows the terrain mirrored past the grid (the
+    world the lander flies over and is judged on there), the background is
+    mirrored too, and the grid's own box (e0, e1, n0, n1) comes fourth to be
+    drawn; otherwise it stops at the grid and the fourth is None.
+    """
     surface_seed = ident.get("surface_seed")
     if not isinstance(surface_seed, int):
         return None
@@ -102,20 +108,27 @@ def _background(ident: Mapping[str, Any], bounds: tuple[float, float, float, flo
     surface = cached_surface(sc.surface_preset, sc.surface_params, surface_seed)
     rad = cached_radiance(surface, sc.surface_preset, sc.surface_params, surface_seed, sc.sun.sun())
     unsafe = cached_unsafe(surface, sc.surface_preset, sc.surface_params, surface_seed, sc.hazard)
+    from sim_bridge.surface.model import reflect_indices
+
     s = surface.spacing_m
     o = surface.origin_ne_m
     ni, nj = surface.shape
-    i0 = max(int(math.floor((bounds[0] - o[0]) / s)), 0)
-    i1 = min(int(math.ceil((bounds[1] - o[0]) / s)), ni - 1)
-    j0 = max(int(math.floor((bounds[2] - o[1]) / s)), 0)
-    j1 = min(int(math.ceil((bounds[3] - o[1]) / s)), nj - 1)
+    mirror = sc.camera.outside == "mirror"
+    i0, i1 = int(math.floor((bounds[0] - o[0]) / s)), int(math.ceil((bounds[1] - o[0]) / s))
+    j0, j1 = int(math.floor((bounds[2] - o[1]) / s)), int(math.ceil((bounds[3] - o[1]) / s))
+    if not mirror:
+        i0, i1, j0, j1 = max(i0, 0), min(i1, ni - 1), max(j0, 0), min(j1, nj - 1)
     if i1 <= i0 or j1 <= j0:
         return None
     step = max(1, int(math.ceil(max(i1 - i0, j1 - j0) / max_px)))
-    r = np.asarray(rad[i0:i1 + 1:step, j0:j1 + 1:step], dtype=np.float32)
-    u = np.asarray(unsafe[i0:i1 + 1:step, j0:j1 + 1:step], dtype=bool)
+    ii = reflect_indices(np.arange(i0, i1 + 1, step), ni)
+    jj = reflect_indices(np.arange(j0, j1 + 1, step), nj)
+    r = np.asarray(rad[np.ix_(ii, jj)], dtype=np.float32)
+    u = np.asarray(unsafe[np.ix_(ii, jj)], dtype=bool)
+    i1, j1 = i0 + (ii.size - 1) * step, j0 + (jj.size - 1) * step
     extent = (o[1] + j0 * s, o[1] + j1 * s, o[0] + i0 * s, o[0] + i1 * s)
-    return r, u, extent
+    grid = (o[1], o[1] + (nj - 1) * s, o[0], o[0] + (ni - 1) * s) if mirror else None
+    return r, u, extent, grid
 
 
 def sites_figure(rows: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], path: Path,
@@ -148,12 +161,17 @@ def sites_figure(rows: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], 
     for k, m in enumerate(modes):
         ax = axes[k // cols][k % cols]
         if bg is not None:
-            r, u, extent = bg
+            r, u, extent, grid = bg
             ax.imshow(r, origin="lower", cmap="gray", extent=extent, vmin=0.0, vmax=float(np.percentile(r, 99.5)) or 1.0,
                       interpolation="nearest")
             overlay = np.zeros((*u.shape, 4), dtype=np.float32)
             overlay[u] = (1.0, 0.15, 0.1, 0.28)
             ax.imshow(overlay, origin="lower", extent=extent, interpolation="nearest")
+            if grid is not None and (extent[0] < grid[0] or extent[1] > grid[1] or extent[2] < grid[2]
+                                     or extent[3] > grid[3]):
+                # past this box the terrain is the map's mirror image (the world goes on)
+                ax.plot([grid[0], grid[1], grid[1], grid[0], grid[0]], [grid[2], grid[2], grid[3], grid[3], grid[2]],
+                        color="#ffd000", lw=0.8, ls="--")
         mr = [r for r in rows if r["mode"] == m and r.get("td_n_m") is not None][:max_points]
         safe = np.asarray([(r["td_e_m"], r["td_n_m"]) for r in mr if r["verdict"] == "safe"]).reshape(-1, 2)
         bad = np.asarray([(r["td_e_m"], r["td_n_m"]) for r in mr if r["verdict"] != "safe"]).reshape(-1, 2)
@@ -172,7 +190,10 @@ def sites_figure(rows: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], 
         ax.legend(loc="upper right", fontsize=7, framealpha=0.7)
     for k in range(len(modes), nrows * cols):
         axes[k // cols][k % cols].axis("off")
-    fig.suptitle("Touchdown points over the shaded surface (red tint: unsafe ground for the footprint)",
+    edge = bg is not None and bg[3] is not None and (bg[2][0] < bg[3][0] or bg[2][1] > bg[3][1]
+                                                     or bg[2][2] < bg[3][2] or bg[2][3] > bg[3][3])
+    fig.suptitle("Touchdown points over the shaded surface (red tint: unsafe ground for the footprint"
+                 + ("; yellow dashes: the map's edge, past which the world is its mirror image)" if edge else ")"),
                  fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
