@@ -1,6 +1,6 @@
 """How far off the flight software's ground is, and the scan study again on registered truth.
 
-    python tools/scan_register.py DIR [MAX_ALT_M]     (DIR as for tools/scan_study.py)
+    python tools/scan_register.py DIR [MAX_ALT_M] [--save FILE]     (DIR as for tools/scan_study.py)
 
 The guidance maps each scan to the ground with the navigation pose at its
 exposure; `tools/scan_study.py` compares the scans with the hazard truth
@@ -13,11 +13,16 @@ Printed: the offsets on the ground (the flight software's mapping error),
 the correlation of scan and truth before and after, and, on rough ground
 (under half of the windows safe), how often the first-ranked 4 m window of
 the texture and the shadow spot scores is safe on the registered truth.
+With `--save FILE`, every registered scan (its mosaic, the clearance from
+unsafe ground under each sample, the sample size, the altitude and the run)
+is written to FILE (a pickle) for `tools/window_study.py`.
 """
 
 from __future__ import annotations
 
+import pickle
 import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -30,7 +35,7 @@ from sim_bridge.surface.cache import cached_surface, cached_unsafe
 from sim_bridge.surface.shading import shade
 
 
-def main(root: str, max_alt_m: float) -> None:
+def main(root: str, max_alt_m: float, save: str | None = None) -> None:
     sc = load_scenario("paper-lab")
     surf = cached_surface(sc.surface_preset, sc.surface_params, 1)
     unsafe = cached_unsafe(surf, sc.surface_preset, sc.surface_params, 1, sc.hazard)
@@ -39,6 +44,7 @@ def main(root: str, max_alt_m: float) -> None:
     o, s = surf.origin_ne_m, surf.spacing_m
     offsets, before, after = [], [], []
     ranked: dict[tuple[str, str], list[float]] = {}
+    registered_scans: list[dict[str, object]] = []
     for ob in load_scans(root):
         if ob["alt"] > max_alt_m:
             continue
@@ -63,6 +69,9 @@ def main(root: str, max_alt_m: float) -> None:
         if registered.std() > 0:
             after.append(float(np.corrcoef(m.ravel(), registered.ravel())[0, 1]))
         cl = cv2.remap(clear, mj2, mi2, cv2.INTER_NEAREST)
+        if save is not None:
+            registered_scans.append({"run": Path(ob["run"]).name, "alt": ob["alt"], "m": ob["m"].astype(np.float32),
+                                     "clearance": cl.astype(np.float32), "gsd": gsd})
         step = 4
         gy, gx = np.mgrid[0:n:step, 0:n:step]
         w = max(2, round(4.0 / gsd))
@@ -92,7 +101,17 @@ def main(root: str, max_alt_m: float) -> None:
     print("rough ground, registered truth: the first-ranked window is safe")
     for (band, name), v in sorted(ranked.items()):
         print(f"  {band:12s} {name:32s} {np.mean(v):6.1%} of {len(v)}")
+    if save is not None:
+        with open(save, "wb") as f:
+            pickle.dump(registered_scans, f)
+        print(f"{len(registered_scans)} registered scans written to {save}")
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], float(sys.argv[2]) if len(sys.argv) > 2 else 120.0)
+    args = sys.argv[1:]
+    out = None
+    if "--save" in args:
+        k = args.index("--save")
+        out = args[k + 1]
+        del args[k:k + 2]
+    main(args[0], float(args[1]) if len(args) > 1 else 120.0, out)
