@@ -215,59 +215,32 @@ def footprint_metrics(surface: Surface, north_m: float, east_m: float,
     ``camera.outside = "mirror"``): a point anywhere has a complete footprint.
     """
     p = params or HazardParams()
-    if mirror:
-        return _mirrored_footprint_metrics(surface, north_m, east_m, p)
     s = surface.spacing_m
     r = p.footprint_radius_m
     u, v, mask, k = _disc(r / s)
     if k < 1:
         raise SurfaceError(f"the footprint (radius {r:g} m) is smaller than one grid spacing ({s:g} m)")
     ni, nj = surface.shape
-    ci, cj = surface.to_index(north_m, east_m)
+    ci, cj = surface.to_index(*(surface.fold(north_m, east_m) if mirror else (north_m, east_m)))
     rs = r / s
     i0, i1 = int(math.ceil(ci - rs - 1e-9)), int(math.floor(ci + rs + 1e-9))
     j0, j1 = int(math.ceil(cj - rs - 1e-9)), int(math.floor(cj + rs + 1e-9))
-    complete = i0 >= 0 and j0 >= 0 and i1 <= ni - 1 and j1 <= nj - 1
-    i0, j0, i1, j1 = max(i0, 0), max(j0, 0), min(i1, ni - 1), min(j1, nj - 1)
-    if i1 < i0 or j1 < j0:
-        raise SurfaceError(f"point ({north_m:.2f}, {east_m:.2f}) m lies off the surface")
-    ii, jj = np.meshgrid(np.arange(i0, i1 + 1), np.arange(j0, j1 + 1), indexing="ij")
-    dn = (ii - ci) * s
-    de = (jj - cj) * s
-    inside = dn * dn + de * de <= r * r * (1 + 1e-9)
-    z = surface.heights_m[ii[inside], jj[inside]].astype(np.float64)
-    if z.size < 3:
-        raise SurfaceError(f"only {z.size} samples under the footprint at ({north_m:.2f}, {east_m:.2f}) m")
-    a = np.column_stack([np.ones(z.size), dn[inside], de[inside]])
-    coef, *_ = np.linalg.lstsq(a, z, rcond=None)
-    plane_residual = float((z - a @ coef).max())
-    slope = math.degrees(math.atan(math.hypot(coef[1], coef[2])))
     # every sample's own footprint lies within 2k of the point; a window of 3k keeps the grid's own
     # edges where they are (and so their treatment) and puts any other window edge out of reach
-    w0, w1 = max(i0 - 3 * k, 0), min(i1 + 3 * k, ni - 1)
-    x0, x1 = max(j0 - 3 * k, 0), min(j1 + 3 * k, nj - 1)
-    residual, _, _ = _fields(np.ascontiguousarray(surface.heights_m[w0:w1 + 1, x0:x1 + 1]), s, mask, u, v, k)
-    obstacle = float(residual[ii[inside] - w0, jj[inside] - x0].max())
-    return FootprintMetrics(slope, obstacle, int(z.size), bool(complete), plane_residual)
-
-
-def _mirrored_footprint_metrics(surface: Surface, north_m: float, east_m: float,
-                                p: HazardParams) -> FootprintMetrics:
-    """`footprint_metrics` on the mirrored world: the heights around the point gathered by reflection."""
-    s = surface.spacing_m
-    r = p.footprint_radius_m
-    u, v, mask, k = _disc(r / s)
-    if k < 1:
-        raise SurfaceError(f"the footprint (radius {r:g} m) is smaller than one grid spacing ({s:g} m)")
-    fn, fe = surface.fold(north_m, east_m)
-    ci, cj = surface.to_index(fn, fe)
-    rs = r / s
-    i0, i1 = int(math.ceil(ci - rs - 1e-9)), int(math.floor(ci + rs + 1e-9))
-    j0, j1 = int(math.ceil(cj - rs - 1e-9)), int(math.floor(cj + rs + 1e-9))
-    w0, x0 = i0 - 3 * k, j0 - 3 * k
-    ri = reflect_indices(np.arange(w0, i1 + 3 * k + 1), surface.shape[0])
-    rj = reflect_indices(np.arange(x0, j1 + 3 * k + 1), surface.shape[1])
-    patch = np.ascontiguousarray(surface.heights_m[np.ix_(ri, rj)])
+    if mirror:  # the heights around the point gathered by reflection: the footprint is always whole
+        complete = True
+        w0, x0 = i0 - 3 * k, j0 - 3 * k
+        rows = reflect_indices(np.arange(w0, i1 + 3 * k + 1), ni)
+        cols = reflect_indices(np.arange(x0, j1 + 3 * k + 1), nj)
+    else:
+        complete = i0 >= 0 and j0 >= 0 and i1 <= ni - 1 and j1 <= nj - 1
+        i0, j0, i1, j1 = max(i0, 0), max(j0, 0), min(i1, ni - 1), min(j1, nj - 1)
+        if i1 < i0 or j1 < j0:
+            raise SurfaceError(f"point ({north_m:.2f}, {east_m:.2f}) m lies off the surface")
+        w0, x0 = max(i0 - 3 * k, 0), max(j0 - 3 * k, 0)
+        rows = np.arange(w0, min(i1 + 3 * k, ni - 1) + 1)
+        cols = np.arange(x0, min(j1 + 3 * k, nj - 1) + 1)
+    patch = np.ascontiguousarray(surface.heights_m[np.ix_(rows, cols)])
     ii, jj = np.meshgrid(np.arange(i0, i1 + 1), np.arange(j0, j1 + 1), indexing="ij")
     dn = (ii - ci) * s
     de = (jj - cj) * s
@@ -281,4 +254,5 @@ def _mirrored_footprint_metrics(surface: Surface, north_m: float, east_m: float,
     slope = math.degrees(math.atan(math.hypot(coef[1], coef[2])))
     residual, _, _ = _fields(patch, s, mask, u, v, k)
     obstacle = float(residual[ii[inside] - w0, jj[inside] - x0].max())
-    return FootprintMetrics(slope, obstacle, int(z.size), True, plane_residual)
+    return FootprintMetrics(slope, obstacle, int(z.size), bool(complete), plane_residual)
+
