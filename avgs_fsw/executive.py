@@ -153,7 +153,7 @@ class Executive:
         self._stop = False
         self._refused_seen = _refused_frames(camera)
         self._stale_seen_s: float | None = None
-        if guidance.nav_filter_tau_s > 0.0 and hasattr(link, "position_filter"):
+        if guidance.nav_filter_tau_s > 0.0:
             link.position_filter = PositionFilter(guidance.nav_filter_tau_s)
 
     # -- the loop ---------------------------------------------------------------

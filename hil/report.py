@@ -155,6 +155,9 @@ def sites_figure(rows: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], 
     except Exception as exc:  # noqa: BLE001 - a report without a background is still a report
         log.warning("sites figure: no background (%s)", exc)
         bg = None
+    # past the map's edge the background is its mirror image: the edge is drawn when the view crosses it
+    edge = bg is not None and bg[3] is not None and (bg[2][0] < bg[3][0] or bg[2][1] > bg[3][1]
+                                                     or bg[2][2] < bg[3][2] or bg[2][3] > bg[3][3])
     cols = min(len(modes), 3)
     nrows = int(math.ceil(len(modes) / cols))
     fig, axes = plt.subplots(nrows, cols, figsize=(4.2 * cols, 4.4 * nrows), dpi=110, squeeze=False)
@@ -167,9 +170,7 @@ def sites_figure(rows: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], 
             overlay = np.zeros((*u.shape, 4), dtype=np.float32)
             overlay[u] = (1.0, 0.15, 0.1, 0.28)
             ax.imshow(overlay, origin="lower", extent=extent, interpolation="nearest")
-            if grid is not None and (extent[0] < grid[0] or extent[1] > grid[1] or extent[2] < grid[2]
-                                     or extent[3] > grid[3]):
-                # past this box the terrain is the map's mirror image (the world goes on)
+            if edge and grid is not None:
                 ax.plot([grid[0], grid[1], grid[1], grid[0], grid[0]], [grid[2], grid[2], grid[3], grid[3], grid[2]],
                         color="#ffd000", lw=0.8, ls="--")
         mr = [r for r in rows if r["mode"] == m and r.get("td_n_m") is not None][:max_points]
@@ -190,8 +191,6 @@ def sites_figure(rows: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], 
         ax.legend(loc="upper right", fontsize=7, framealpha=0.7)
     for k in range(len(modes), nrows * cols):
         axes[k // cols][k % cols].axis("off")
-    edge = bg is not None and bg[3] is not None and (bg[2][0] < bg[3][0] or bg[2][1] > bg[3][1]
-                                                     or bg[2][2] < bg[3][2] or bg[2][3] > bg[3][3])
     fig.suptitle("Touchdown points over the shaded surface (red tint: unsafe ground for the footprint"
                  + ("; yellow dashes: the map's edge, past which the world is its mirror image)" if edge else ")"),
                  fontsize=10)

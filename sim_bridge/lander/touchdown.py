@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, Protocol
 
 from avgs_fsw.params import param
@@ -76,19 +77,12 @@ class TouchdownReport:
                 "slope_deg": self.slope_deg, "max_obstacle_m": self.max_obstacle_m}
 
 
-def _default_metrics(surface: Any, north_m: float, east_m: float, hazard_params: Any) -> FootprintMetricsLike:
+def _hazard_metrics(surface: Any, north_m: float, east_m: float, hazard_params: Any,
+                    mirror: bool = False) -> FootprintMetricsLike:
     from sim_bridge.surface.hazard import HazardParams, footprint_metrics
 
     hp = hazard_params if hazard_params is not None else HazardParams()
-    result: FootprintMetricsLike = footprint_metrics(surface, north_m, east_m, hp)
-    return result
-
-
-def _mirrored_metrics(surface: Any, north_m: float, east_m: float, hazard_params: Any) -> FootprintMetricsLike:
-    from sim_bridge.surface.hazard import HazardParams, footprint_metrics
-
-    hp = hazard_params if hazard_params is not None else HazardParams()
-    result: FootprintMetricsLike = footprint_metrics(surface, north_m, east_m, hp, mirror=True)
+    result: FootprintMetricsLike = footprint_metrics(surface, north_m, east_m, hp, mirror=mirror)
     return result
 
 
@@ -110,7 +104,7 @@ def judge_touchdown(touchdown: Touchdown | LanderState, surface: Any,
     else:
         td = touchdown
     lim = limits if limits is not None else TouchdownLimits()
-    fn = metrics_fn if metrics_fn is not None else _mirrored_metrics if mirror else _default_metrics
+    fn = metrics_fn if metrics_fn is not None else partial(_hazard_metrics, mirror=mirror)
     north, east = td.pos_ned_m[0], td.pos_ned_m[1]
     reasons: list[str] = []
     try:
@@ -135,11 +129,12 @@ def judge_touchdown(touchdown: Touchdown | LanderState, surface: Any,
         reasons.append("obstacle unknown")
     elif obstacle > lim.obstacle_limit_m:
         reasons.append(f"obstacle {obstacle:.2f} m > {lim.obstacle_limit_m:.2f} m")
-    contains = getattr(surface, "contains", None)
-    if not mirror and contains is not None and not contains(north, east):
-        reasons.append(f"outside the surface at north {north:.1f} m, east {east:.1f} m")
-    elif not mirror and not complete:
-        reasons.append("footprint partly off the surface")
+    if not mirror:  # the grid is the whole world: off it there is nothing to stand on
+        contains = getattr(surface, "contains", None)
+        if contains is not None and not contains(north, east):
+            reasons.append(f"outside the surface at north {north:.1f} m, east {east:.1f} m")
+        elif not complete:
+            reasons.append("footprint partly off the surface")
     if td.propellant_kg <= 0.0:
         reasons.append("propellant exhausted before touchdown")
     return TouchdownReport(

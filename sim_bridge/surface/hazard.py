@@ -255,4 +255,3 @@ def footprint_metrics(surface: Surface, north_m: float, east_m: float,
     residual, _, _ = _fields(patch, s, mask, u, v, k)
     obstacle = float(residual[ii[inside] - w0, jj[inside] - x0].max())
     return FootprintMetrics(slope, obstacle, int(z.size), bool(complete), plane_residual)
-
