@@ -29,6 +29,21 @@ def test_shipped_names() -> None:
     assert {"paper-digital", "paper-lab", "rock-field"} <= set(shipped_names())
 
 
+def test_paper_lab_patches_is_paper_lab_with_its_smooth_ground_laid_out_again() -> None:
+    lab, patches = load_scenario("paper-lab").to_mapping(), load_scenario("paper-lab-patches").to_mapping()
+    layout = {"smooth_area_count", "smooth_area_radius_m"}
+    assert {k: v for k, v in patches["surface"].items() if k not in layout} == \
+        {k: v for k, v in lab["surface"].items() if k not in layout}
+    # the same smooth area in all: thirty of 13.5 m against four of 37 m (within 1 %)
+    area = {name: m["surface"]["smooth_area_count"] * m["surface"]["smooth_area_radius_m"] ** 2
+            for name, m in (("lab", lab), ("patches", patches))}
+    assert patches["surface"]["smooth_area_count"] > lab["surface"]["smooth_area_count"]
+    assert area["patches"] == pytest.approx(area["lab"], rel=0.01)
+    for table in set(lab) | set(patches):
+        if table not in ("name", "description", "source", "surface"):
+            assert patches.get(table) == lab.get(table), table
+
+
 def test_unknown_scenario_names_the_shipped_ones() -> None:
     with pytest.raises(ScenarioError, match="no such scenario .*paper-digital"):
         load_scenario("moon-base")
