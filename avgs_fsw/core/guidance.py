@@ -100,6 +100,10 @@ class GuidanceParams:
                                        doc="altitude taken as touchdown; unset: trust the landed flag only")
     sfv_full_deg: float = param(20.0, unit="deg", min=0.1, max=120.0,
                                 doc="scanned field of view, full angle (353 m across at 1000 m)")
+    first_scan_sfv_full_deg: float = param(0.0, unit="deg", min=0.0, max=120.0,
+                                           doc="scanned field of view of the scans before the first site, "
+                                               "full angle (the same samples over a wider view); "
+                                               "0: `sfv_full_deg`")
     tfv_full_deg: float = param(60.0, unit="deg", min=0.2, max=170.0,
                                 doc="total field of view, full angle about the boresight; "
                                     "scan centres and sites outside it are refused")
@@ -212,6 +216,14 @@ class GuidanceParams:
                                               "fraction of the first scan's width wide (a smooth area "
                                               "anywhere in the view, not one of nine subframe centres); "
                                               "0: the first site is a subframe centre")
+    survey_distinct_ratio: float = param(0.0, unit="1", min=0.0, max=1.0,
+                                         doc="the survey's window is taken only if its score is at most this "
+                                             "fraction of the median window's (a distinctly smoother area in "
+                                             "view); else the first site is a subframe centre; 0: always taken")
+    survey_level_weight: float = param(0.0, unit="1", min=0.0, max=100.0,
+                                       doc="in that survey, weight of a window's brightness departure from "
+                                           "the median window's (a smooth slope under a low sun is brighter "
+                                           "or darker than level ground)")
     response_aware_steering: bool = param(True, doc="size each bias plan for the displacement the vehicle "
                                                    "will achieve (its lag, rate limit and envelope, from the "
                                                    "bias already applied), not for the ideal v0 T / 2")
@@ -236,6 +248,9 @@ class GuidanceParams:
         if not self.sfv_full_deg < self.tfv_full_deg:
             raise ParamError(f"sfv_full_deg: {self.sfv_full_deg} deg must be smaller than "
                              f"tfv_full_deg {self.tfv_full_deg} deg")
+        if not self.first_scan_sfv_full_deg < self.tfv_full_deg:
+            raise ParamError(f"first_scan_sfv_full_deg: {self.first_scan_sfv_full_deg} deg must be smaller "
+                             f"than tfv_full_deg {self.tfv_full_deg} deg")
         if not self.thrust_accel_min_mps2 <= self.thrust_accel_max_mps2:
             raise ParamError("thrust_accel_min_mps2 must not exceed thrust_accel_max_mps2")
         if sum(x * x for x in self.mount_q_wxyz) < 1e-6:
@@ -507,7 +522,8 @@ def _place_request(s: GuidanceState, cyc: _Cycle, vehicle: VehicleState, pose: C
     ground centre; without `repoint` the scan is placed electronically for `pose`
     (the camera as it points now).
     """
-    half = half_width_tan_for(params.sfv_full_deg)
+    wide = params.first_scan_sfv_full_deg > 0.0 and s.site_ne_m is None  # no site yet: the wide view
+    half = half_width_tan_for(params.first_scan_sfv_full_deg if wide else params.sfv_full_deg)
     rid = s.next_request_id if reuse_id is None else reuse_id
     if lead_s is None:
         lead_s = params.placement_lead_s
@@ -851,13 +867,16 @@ def _divert_factor(points: npt.NDArray[np.float64], s: GuidanceState, pred: Impa
 
 
 def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float, pred: ImpactPrediction,
-                 params: GuidanceParams, window_fraction: float = 0.0,
-                 ) -> tuple[tuple[float, float], tuple[int, int], float] | None:
+                 params: GuidanceParams, window_fraction: float = 0.0, level_weight: float | None = None,
+                 distinct_ratio: float = 0.0) -> tuple[tuple[float, float], tuple[int, int], float] | None:
     """The best-scoring reachable window of the scan: (ground point, subframe holding it, score).
 
     The window is `spot_window_m` wide, or `window_fraction` of the scan's
-    width if that is more. None: no window can be placed or reached, or none
-    beats the current site by the hysteresis margin (the site is then kept).
+    width if that is more; `level_weight` (default `spot_level_weight`) weighs each
+    window's brightness departure from the median window's. With `distinct_ratio`, the
+    best window counts only if its score is at most that fraction of the median
+    window's. None: no window can be placed or reached, none is distinct enough, or
+    none beats the current site by the hysteresis margin (the site is then kept).
     """
     req = scan.request
     h = req.half_width_tan
@@ -877,8 +896,9 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
         clearance = shadow_clearance(scan.subframes, width_m / across, params.shadow_threshold,
                                      params.shadow_min_area_m2)
         score = shadow_score(clearance, sm, params.shadow_cap_m, params.shadow_texture_weight)
-    if params.spot_level_weight > 0.0:
-        score = score + params.spot_level_weight * level_penalty(sm.level)
+    lw = params.spot_level_weight if level_weight is None else level_weight
+    if lw > 0.0:
+        score = score + lw * level_penalty(sm.level)
     if params.spot_neighbourhood > 0:
         score = neighbourhood_max(score, params.spot_neighbourhood)
     ground = rays_to_ground(pose, sm.center_tan, ground_z)
@@ -901,6 +921,10 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
     pick = best_spot(score, allowed, current, params.hysteresis_margin)
     if pick is None:
         return None
+    if distinct_ratio > 0.0:
+        finite = np.asarray(score)[np.isfinite(score)]
+        if finite.size == 0 or not float(score[pick]) <= distinct_ratio * float(np.median(finite)):
+            return None
     uv = sm.center_tan[pick]
     rows, cols = req.grid
     col = int(min(max((uv[0] - (cu - h)) / (2 * h) * cols, 0), cols - 1))
@@ -1018,8 +1042,9 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
     survey = params.survey_window_fraction > 0.0 and s.site_ne_m is None
     spot = params.spot_alt_m > 0.0 and altitude_m(vehicle) <= params.spot_alt_m and s.site_ne_m is not None
     if survey or spot:
-        got = _spot_choice(s, scan, pose_exp, ground_z, pred, params,
-                           params.survey_window_fraction if survey else 0.0)
+        got = (_spot_choice(s, scan, pose_exp, ground_z, pred, params, params.survey_window_fraction,
+                            params.survey_level_weight, params.survey_distinct_ratio) if survey
+               else _spot_choice(s, scan, pose_exp, ground_z, pred, params))
         if got is not None:
             cand, idx, _ = got
         elif s.site_ne_m is not None:
