@@ -220,10 +220,6 @@ class GuidanceParams:
                                          doc="the survey's window is taken only if its score is at most this "
                                              "fraction of the median window's (a distinctly smoother area in "
                                              "view); else the first site is a subframe centre; 0: always taken")
-    survey_level_weight: float = param(0.0, unit="1", min=0.0, max=100.0,
-                                       doc="in that survey, weight of a window's brightness departure from "
-                                           "the median window's (a smooth slope under a low sun is brighter "
-                                           "or darker than level ground)")
     response_aware_steering: bool = param(True, doc="size each bias plan for the displacement the vehicle "
                                                    "will achieve (its lag, rate limit and envelope, from the "
                                                    "bias already applied), not for the ideal v0 T / 2")
@@ -867,16 +863,15 @@ def _divert_factor(points: npt.NDArray[np.float64], s: GuidanceState, pred: Impa
 
 
 def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float, pred: ImpactPrediction,
-                 params: GuidanceParams, window_fraction: float = 0.0, level_weight: float | None = None,
-                 distinct_ratio: float = 0.0) -> tuple[tuple[float, float], tuple[int, int], float] | None:
+                 params: GuidanceParams, window_fraction: float = 0.0, distinct_ratio: float = 0.0,
+                 ) -> tuple[tuple[float, float], tuple[int, int], float] | None:
     """The best-scoring reachable window of the scan: (ground point, subframe holding it, score).
 
     The window is `spot_window_m` wide, or `window_fraction` of the scan's
-    width if that is more; `level_weight` (default `spot_level_weight`) weighs each
-    window's brightness departure from the median window's. With `distinct_ratio`, the
-    best window counts only if its score is at most that fraction of the median
-    window's. None: no window can be placed or reached, none is distinct enough, or
-    none beats the current site by the hysteresis margin (the site is then kept).
+    width if that is more. With `distinct_ratio`, the best window counts only if
+    its score is at most that fraction of the median window's. None: no window can
+    be placed or reached, none is distinct enough, or none beats the current site
+    by the hysteresis margin (the site is then kept).
     """
     req = scan.request
     h = req.half_width_tan
@@ -896,9 +891,8 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
         clearance = shadow_clearance(scan.subframes, width_m / across, params.shadow_threshold,
                                      params.shadow_min_area_m2)
         score = shadow_score(clearance, sm, params.shadow_cap_m, params.shadow_texture_weight)
-    lw = params.spot_level_weight if level_weight is None else level_weight
-    if lw > 0.0:
-        score = score + lw * level_penalty(sm.level)
+    if params.spot_level_weight > 0.0:
+        score = score + params.spot_level_weight * level_penalty(sm.level)
     if params.spot_neighbourhood > 0:
         score = neighbourhood_max(score, params.spot_neighbourhood)
     ground = rays_to_ground(pose, sm.center_tan, ground_z)
@@ -1043,7 +1037,7 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
     spot = params.spot_alt_m > 0.0 and altitude_m(vehicle) <= params.spot_alt_m and s.site_ne_m is not None
     if survey or spot:
         got = (_spot_choice(s, scan, pose_exp, ground_z, pred, params, params.survey_window_fraction,
-                            params.survey_level_weight, params.survey_distinct_ratio) if survey
+                            params.survey_distinct_ratio) if survey
                else _spot_choice(s, scan, pose_exp, ground_z, pred, params))
         if got is not None:
             cand, idx, _ = got
