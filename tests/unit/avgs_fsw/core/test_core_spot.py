@@ -150,79 +150,61 @@ def test_neighbourhood_max_takes_the_worst_around() -> None:
     assert neighbourhood_max(sc, 2)[2, 2] == 3.0
 
 
+class FirstDecision:
+    """The first decision over one 3 x 3 scan of 40 x 40 samples, from 600 m straight down."""
+
+    def __init__(self, sub: np.ndarray, **guidance: float) -> None:
+        params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
+                                scan_placement="centre", samples=(40, 40), activation_alt_m=1000.0, **guidance)
+        s, cmd, _ = step(initial_state(), GuidanceInputs(0, _vehicle(0.0, 600.0), None), params)
+        assert cmd.scan_request is not None
+        self.request = req = cmd.scan_request
+        pose = CameraPose((0.0, 0.0, -600.0), NADIR_NORTH_UP_Q)
+        scan = Scan(req, 1, int(0.05 * S), sub, pose.pos_ned_m, pose.q_wxyz)
+        s, cmd, _ = step(s, GuidanceInputs(S, _vehicle(1.0, 600.0), scan), params)
+        assert s.site_ne_m is not None
+        self.site, self.next_request = s.site_ne_m, cmd.scan_request
+        h = req.half_width_tan
+        self.sample_m = 2 * h * 600.0 / 120
+        disc = ray_to_ground(pose, req.center_tan[0] - h + 2 * h * 40.5 / 120,
+                             req.center_tan[1] - h + 2 * h * 40.5 / 120, 0.0)
+        assert disc is not None
+        self.to_disc_m = math.dist(self.site, disc)  # the disc of rough_scan((40, 40), ...)
+        centres = rays_to_ground(pose, np.array([[req.center_tan[0] + du, req.center_tan[1] + dv]
+                                                 for du in (-2 * h / 3, 0, 2 * h / 3)
+                                                 for dv in (-2 * h / 3, 0, 2 * h / 3)]), 0.0)
+        self.to_centre_m = min(math.dist(self.site, tuple(c)) for c in centres)
+
+
 @pytest.mark.parametrize("fraction", [0.0, 0.15])
 def test_the_survey_puts_the_first_site_in_the_smooth_area(fraction: float) -> None:
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
-                            scan_placement="centre", survey_window_fraction=fraction,
-                            samples=(40, 40), activation_alt_m=1000.0)
-    s, cmd, _ = step(initial_state(), GuidanceInputs(0, _vehicle(0.0, 600.0), None), params)
-    req = cmd.scan_request
-    assert req is not None
-    pose = CameraPose((0.0, 0.0, -600.0), NADIR_NORTH_UP_Q)
     # a smooth area straddling the corner of four subframes, dilute in each of them
-    scan = Scan(req, 1, int(0.05 * S), rough_scan((40, 40), 14, seed=3), pose.pos_ned_m, pose.q_wxyz)
-    s, _, _ = step(s, GuidanceInputs(S, _vehicle(1.0, 600.0), scan), params)
-    assert s.site_ne_m is not None
-    h = req.half_width_tan
-    disc = ray_to_ground(pose, req.center_tan[0] - h + 2 * h * 40.5 / 120, req.center_tan[1] - h + 2 * h * 40.5 / 120, 0.0)
-    assert disc is not None
-    pix = 2 * h * 600.0 / 120
-    centres = rays_to_ground(pose, np.array([[req.center_tan[0] + du, req.center_tan[1] + dv]
-                                             for du in (-2 * h / 3, 0, 2 * h / 3) for dv in (-2 * h / 3, 0, 2 * h / 3)]), 0.0)
-    nearest_centre = min(math.dist(s.site_ne_m, tuple(c)) for c in centres)
+    d = FirstDecision(rough_scan((40, 40), 14, seed=3), survey_window_fraction=fraction)
     if fraction > 0.0:
-        assert math.dist(s.site_ne_m, disc) < 6 * pix  # inside the 14-sample disc
+        assert d.to_disc_m < 6 * d.sample_m  # inside the 14-sample disc
     else:
-        assert nearest_centre < 1e-6  # without the survey: one of the nine centres, none of them in the disc
-        assert math.dist(s.site_ne_m, disc) > 14 * pix
+        assert d.to_centre_m < 1e-6  # without the survey: one of the nine centres, none of them in the disc
+        assert d.to_disc_m > 14 * d.sample_m
 
 
 @pytest.mark.parametrize("smooth", [True, False])
 def test_the_survey_takes_only_a_distinctly_smoother_window(smooth: bool) -> None:
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
-                            scan_placement="centre", survey_window_fraction=0.15, survey_distinct_ratio=0.76,
-                            samples=(40, 40), activation_alt_m=1000.0)
-    s, cmd, _ = step(initial_state(), GuidanceInputs(0, _vehicle(0.0, 600.0), None), params)
-    req = cmd.scan_request
-    assert req is not None
-    pose = CameraPose((0.0, 0.0, -600.0), NADIR_NORTH_UP_Q)
     # with the disc: its windows score about a tenth of the median; without: all within noise of it
-    sub = rough_scan((40, 40) if smooth else None, 14, seed=3)
-    s, _, _ = step(s, GuidanceInputs(S, _vehicle(1.0, 600.0), Scan(req, 1, int(0.05 * S), sub, pose.pos_ned_m,
-                                                                  pose.q_wxyz)), params)
-    assert s.site_ne_m is not None
-    h = req.half_width_tan
-    centres = rays_to_ground(pose, np.array([[req.center_tan[0] + du, req.center_tan[1] + dv]
-                                             for du in (-2 * h / 3, 0, 2 * h / 3) for dv in (-2 * h / 3, 0, 2 * h / 3)]), 0.0)
-    nearest_centre = min(math.dist(s.site_ne_m, tuple(c)) for c in centres)
+    d = FirstDecision(rough_scan((40, 40) if smooth else None, 14, seed=3),
+                      survey_window_fraction=0.15, survey_distinct_ratio=0.76)
     if smooth:
-        disc = ray_to_ground(pose, req.center_tan[0] - h + 2 * h * 40.5 / 120,
-                             req.center_tan[1] - h + 2 * h * 40.5 / 120, 0.0)
-        assert disc is not None and math.dist(s.site_ne_m, disc) < 6 * (2 * h * 600.0 / 120)
+        assert d.to_disc_m < 6 * d.sample_m
     else:
-        assert nearest_centre < 1e-6  # no distinct area: the first site is a subframe centre, as without the survey
+        assert d.to_centre_m < 1e-6  # no distinct area: the first site is a subframe centre, as without the survey
 
 
 def test_the_first_scan_can_be_wider_and_the_scans_after_the_first_site_are_not() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
-                            scan_placement="centre", survey_window_fraction=0.15, first_scan_sfv_full_deg=40.0,
-                            samples=(40, 40), activation_alt_m=1000.0)
-    s, cmd, _ = step(initial_state(), GuidanceInputs(0, _vehicle(0.0, 600.0), None), params)
-    first = cmd.scan_request
-    assert first is not None
-    assert first.half_width_tan == pytest.approx(math.tan(math.radians(20.0)))
-    pose = CameraPose((0.0, 0.0, -600.0), NADIR_NORTH_UP_Q)
-    scan = Scan(first, 1, int(0.05 * S), rough_scan((40, 40), 14, seed=3), pose.pos_ned_m, pose.q_wxyz)
-    s, cmd, _ = step(s, GuidanceInputs(S, _vehicle(1.0, 600.0), scan), params)
-    assert s.site_ne_m is not None
-    # the wide scan's windows are on its own ground: the site lies in the disc, 600 m x tan 20 deg scale
-    h = first.half_width_tan
-    disc = ray_to_ground(pose, first.center_tan[0] - h + 2 * h * 40.5 / 120,
-                         first.center_tan[1] - h + 2 * h * 40.5 / 120, 0.0)
-    assert disc is not None
-    assert math.dist(s.site_ne_m, disc) < 6 * (2 * h * 600.0 / 120)
-    nxt = cmd.scan_request
-    assert nxt is not None and nxt.half_width_tan == pytest.approx(math.tan(math.radians(10.0)))
+    d = FirstDecision(rough_scan((40, 40), 14, seed=3), survey_window_fraction=0.15, first_scan_sfv_full_deg=40.0)
+    assert d.request.half_width_tan == pytest.approx(math.tan(math.radians(20.0)))
+    # the wide scan's windows are on its own ground: the site lies in the disc at the wide scan's scale
+    assert d.to_disc_m < 6 * d.sample_m
+    assert d.next_request is not None
+    assert d.next_request.half_width_tan == pytest.approx(math.tan(math.radians(10.0)))
 
 
 def test_a_first_scan_wider_than_the_total_field_of_view_is_refused_by_name() -> None:
