@@ -220,6 +220,9 @@ class GuidanceParams:
                                          doc="the survey's window is taken only if its score is at most this "
                                              "fraction of the median window's (a distinctly smoother area in "
                                              "view); else the first site is a subframe centre; 0: always taken")
+    survey_max_level: float = param(0.0, unit="1", min=0.0, max=100.0,
+                                    doc="in the survey, no window brighter than this many times the median "
+                                        "window counts (a slope facing a low sun is bright); 0: no limit")
     response_aware_steering: bool = param(True, doc="size each bias plan for the displacement the vehicle "
                                                    "will achieve (its lag, rate limit and envelope, from the "
                                                    "bias already applied), not for the ideal v0 T / 2")
@@ -864,12 +867,13 @@ def _divert_factor(points: npt.NDArray[np.float64], s: GuidanceState, pred: Impa
 
 def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float, pred: ImpactPrediction,
                  params: GuidanceParams, window_fraction: float = 0.0, distinct_ratio: float = 0.0,
-                 ) -> tuple[tuple[float, float], tuple[int, int], float] | None:
+                 max_level: float = 0.0) -> tuple[tuple[float, float], tuple[int, int], float] | None:
     """The best-scoring reachable window of the scan: (ground point, subframe holding it, score).
 
     The window is `spot_window_m` wide, or `window_fraction` of the scan's
     width if that is more. With `distinct_ratio`, the best window counts only if
-    its score is at most that fraction of the median window's. None: no window can
+    its score is at most that fraction of the median window's; with `max_level`, no
+    window brighter than that many times the median window's counts. None: no window can
     be placed or reached, none is distinct enough, or none beats the current site
     by the hysteresis margin (the site is then kept).
     """
@@ -904,6 +908,9 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
     inside = _inside_bound(ground, s, params)
     if inside is not None and inside.any():
         allowed &= inside
+    if max_level > 0.0:
+        level = np.asarray(sm.level, dtype=np.float64)
+        allowed &= level <= max_level * float(np.median(level))
     current: float | None = None
     if s.site_ne_m is not None:
         d = np.hypot(ground[..., 0] - s.site_ne_m[0], ground[..., 1] - s.site_ne_m[1])
@@ -1037,7 +1044,7 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
     spot = params.spot_alt_m > 0.0 and altitude_m(vehicle) <= params.spot_alt_m and s.site_ne_m is not None
     if survey or spot:
         got = (_spot_choice(s, scan, pose_exp, ground_z, pred, params, params.survey_window_fraction,
-                            params.survey_distinct_ratio) if survey
+                            params.survey_distinct_ratio, params.survey_max_level) if survey
                else _spot_choice(s, scan, pose_exp, ground_z, pred, params))
         if got is not None:
             cand, idx, _ = got

@@ -198,6 +198,17 @@ def test_the_survey_takes_only_a_distinctly_smoother_window(smooth: bool) -> Non
         assert d.to_centre_m < 1e-6  # no distinct area: the first site is a subframe centre, as without the survey
 
 
+@pytest.mark.parametrize("max_level", [0.0, 1.3])
+def test_the_survey_can_refuse_a_smooth_window_much_brighter_than_the_rest(max_level: float) -> None:
+    # a smooth disc 1.6 times the scan's mean level: a slope facing a low sun, to the texture as smooth as level ground
+    d = FirstDecision(rough_scan(None, 14, seed=3, bright=(40, 40)), survey_window_fraction=0.15,
+                      survey_max_level=max_level)
+    if max_level > 0.0:
+        assert d.to_disc_m > 10 * d.sample_m  # not in the disc's bright core (a window over its edge may do)
+    else:
+        assert d.to_disc_m < 6 * d.sample_m
+
+
 def test_the_first_scan_can_be_wider_and_the_scans_after_the_first_site_are_not() -> None:
     d = FirstDecision(rough_scan((40, 40), 14, seed=3), survey_window_fraction=0.15, first_scan_sfv_full_deg=40.0)
     assert d.request.half_width_tan == pytest.approx(math.tan(math.radians(20.0)))
