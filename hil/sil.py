@@ -58,7 +58,8 @@ MODES: dict[str, dict[str, Any]] = {
         "point_gimbal": True,          # the gimbal points each scan (no total-field-of-view clamps)
         "site_bound": "first-scan",    # sites inside the first scan's ground, as the paper's lab runs
         "survey_window_fraction": 0.125,  # the first site: the smoothest window an eighth of the scan wide ...
-        "survey_distinct_ratio": 0.76,    # ... when one is distinctly smoother than the median window
+        "survey_distinct_ratio": 0.76,    # ... when one is distinctly smoother than the median window,
+        "survey_max_level": 1.3,          # ... and not much brighter (a slope facing the low sun)
     },
 }
 
