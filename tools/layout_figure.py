@@ -43,12 +43,11 @@ def main(argv: list[str]) -> int:
     for k, mode in enumerate(modes):
         xs, ys, lo, hi = [], [], [], []
         for i, (_, g) in enumerate(groups):
-            if mode in g:
-                s = g[mode]
-                xs.append(i - 0.4 + (k + 0.5) * width)
-                ys.append(100 * s["rate"])
-                lo.append(100 * (s["rate"] - s["ci_low"]))
-                hi.append(100 * (s["ci_high"] - s["rate"]))
+            s = g[mode]
+            xs.append(i - 0.4 + (k + 0.5) * width)
+            ys.append(100 * s["rate"])
+            lo.append(100 * (s["rate"] - s["ci_low"]))
+            hi.append(100 * (s["ci_high"] - s["rate"]))
         ax.bar(xs, ys, width * 0.9, color=COLOURS[mode], label=mode)
         ax.errorbar(xs, ys, yerr=[lo, hi], fmt="none", ecolor="black", elinewidth=0.8, capsize=2)
     ax.axhline(100 * 47 / 50, color="#c44e52", ls="--", lw=0.9)

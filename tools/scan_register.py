@@ -35,6 +35,15 @@ from sim_bridge.surface.cache import cached_surface, cached_unsafe
 from sim_bridge.surface.shading import shade
 
 
+def texture_map(m: np.ndarray, w: int) -> np.ndarray:
+    """Every sample's fine texture over a w-sample window: neighbour differences over the mean level."""
+    g = np.zeros_like(m)
+    g[:-1] += np.abs(np.diff(m, axis=0))
+    g[:, :-1] += np.abs(np.diff(m, axis=1))
+    out: np.ndarray = ndi.uniform_filter(g, w) / np.maximum(ndi.uniform_filter(m, w), 1e-9)
+    return out
+
+
 def main(root: str, max_alt_m: float, save: str | None = None) -> None:
     sc = load_scenario("paper-lab")
     surf = cached_surface(sc.surface_preset, sc.surface_params, 1)
@@ -81,10 +90,7 @@ def main(root: str, max_alt_m: float, save: str | None = None) -> None:
         if not near.any() or safe[near].mean() >= 0.5:
             continue
         band = "below 40 m" if ob["alt"] < 40 else ("40-70 m" if ob["alt"] < 70 else f"70-{max_alt_m:g} m")
-        g = np.zeros_like(m)
-        g[:-1] += np.abs(np.diff(m, axis=0))
-        g[:, :-1] += np.abs(np.diff(m, axis=1))
-        tex = ndi.uniform_filter(g, w) / np.maximum(ndi.uniform_filter(m, w), 1e-9)
+        tex = texture_map(m, w)
         dist = np.minimum(shadow_clearance(m[None, None], gsd), 99.0)
         for name, score in (("texture (spot_score texture)", tex),
                             ("shadow (spot_score shadow)", 1.0 - np.minimum(dist, 2.0) / 2.0

@@ -24,6 +24,7 @@ import re
 import sys
 
 import numpy as np
+from scan_register import texture_map
 from scipy import ndimage as ndi
 from scipy import optimize
 
@@ -36,11 +37,8 @@ def features(m: np.ndarray, gsd: float) -> tuple[np.ndarray, np.ndarray, np.ndar
     yy, xx = np.mgrid[0:n:4, 0:n:4]
     w = max(2, round(4.0 / gsd))
     med = float(np.median(m))
-    g = np.zeros_like(m)
-    g[:-1] += np.abs(np.diff(m, axis=0))
-    g[:, :-1] += np.abs(np.diff(m, axis=1))
     lvl = ndi.uniform_filter(m, w)
-    tex = ndi.uniform_filter(g, w) / np.maximum(lvl, 1e-9)
+    tex = texture_map(m, w)
     local = ndi.uniform_filter(m, max(1, round(2.0 / gsd)))
     dark = (m < 0.75 * local).astype(float)
     bright = (m > 1.25 * local).astype(float)

@@ -1043,9 +1043,11 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
     survey = params.survey_window_fraction > 0.0 and s.site_ne_m is None
     spot = params.spot_alt_m > 0.0 and altitude_m(vehicle) <= params.spot_alt_m and s.site_ne_m is not None
     if survey or spot:
-        got = (_spot_choice(s, scan, pose_exp, ground_z, pred, params, params.survey_window_fraction,
-                            params.survey_distinct_ratio, params.survey_max_level) if survey
-               else _spot_choice(s, scan, pose_exp, ground_z, pred, params))
+        if survey:
+            got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, params.survey_window_fraction,
+                               params.survey_distinct_ratio, params.survey_max_level)
+        else:
+            got = _spot_choice(s, scan, pose_exp, ground_z, pred, params)
         if got is not None:
             cand, idx, _ = got
         elif s.site_ne_m is not None:
