@@ -219,7 +219,7 @@ def serve_fsw(mavlink_url: str, camera_spec: str, base: Mapping[str, Any] | None
     camera = create_from_spec(camera_spec)
     camera.open()
     control = _Control(requests)
-    oracles: dict[tuple[str, float, float], HazardOracle] = {}
+    oracles: dict[tuple[str, float, float, str], HazardOracle] = {}
 
     def _stop(signum: int, frame: object) -> None:
         log.info("signal %d: stopping", signum)
@@ -248,7 +248,7 @@ def serve_fsw(mavlink_url: str, camera_spec: str, base: Mapping[str, Any] | None
 
 def _serve_one(req: Mapping[str, Any], mavlink_url: str, camera: Any, base: dict[str, Any],
                signing_key: bytes | None, control: _Control,
-               oracles: dict[tuple[str, float, float], HazardOracle], reply: Any) -> dict[str, Any]:
+               oracles: dict[tuple[str, float, float, str], HazardOracle], reply: Any) -> dict[str, Any]:
     rid = req.get("id")
     try:
         extra = req.get("config") or {}
@@ -257,7 +257,7 @@ def _serve_one(req: Mapping[str, Any], mavlink_url: str, camera: Any, base: dict
         config = from_mapping(FswConfig, merge_mappings(base, extra), where=f"run {rid}")
         designator: HazardOracle | None = None
         if config.oracle.mask:
-            key = (config.oracle.mask, config.oracle.margin_m, config.oracle.reach_fraction)
+            key = (config.oracle.mask, config.oracle.margin_m, config.oracle.reach_fraction, config.oracle.role)
             if key not in oracles:
                 oracles.clear()
                 oracles[key] = HazardOracle.from_file(config.oracle)

@@ -268,7 +268,8 @@ class Executive:
         if self.designator is not None:
             designated = self.designator.designate(self._last_pip, self._last_t_go_s, self.guidance.contour,
                                                    self.guidance.steering)
-        self.state, cmds, events = step(self.state, GuidanceInputs(t_us, vehicle, scan, designated),
+        judge = getattr(self.designator, "footprint_judge", None)
+        self.state, cmds, events = step(self.state, GuidanceInputs(t_us, vehicle, scan, designated, judge),
                                         self.guidance)
         if cmds.pip_ne_m is not None:
             self._last_pip, self._last_t_go_s = cmds.pip_ne_m, cmds.time_to_go_s

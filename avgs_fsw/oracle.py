@@ -7,7 +7,11 @@ points at least `margin_m` from any unsafe sample (the touchdown scatters by
 a metre or two), and designates the one nearest the PIP that the steering
 can reach; it keeps that site to the ground. No camera is used for the
 choice: what it shows is how good site selection could be at best with this
-vehicle, its navigation and its steering.
+vehicle, its navigation and its steering. In the `judge` role it designates
+nothing: the camera's guidance flies the landing, and below its
+footprint-scale altitude scores the windows of each scan by their true
+clearance (`footprint_judge`) instead of by the image: how good that choice
+could be at best, with everything else as flown.
 
 The map is an `.npz` with `unsafe` (bool, grid order [i north, j east]),
 `origin_ne_m` (2,) and `spacing_m`, as `save_hazard_mask` writes it.
@@ -20,6 +24,7 @@ import logging
 import math
 import os
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,6 +49,9 @@ class OracleParams:
                             doc="clearance from the nearest unsafe sample that a designated site must have")
     reach_fraction: float = param(0.8, unit="1", min=0.05, max=1.0,
                                   doc="fraction of the steering's largest divert that a site may need")
+    role: str = param("designate", choices=("designate", "judge"),
+                      doc="designate: choose the site at activation and keep it; judge: designate nothing, "
+                          "tell the camera's footprint-scale choice the true clearance of its windows")
 
 
 def save_hazard_mask(path: Path, unsafe: npt.ArrayLike, origin_ne_m: tuple[float, float],
@@ -136,13 +144,31 @@ class HazardOracle:
         a, b = np.unravel_index(k, clear.shape)
         return (self.origin_ne_m[0] + (i0 + int(a)) * s, self.origin_ne_m[1] + (j0 + int(b)) * s)
 
+    def clearance_at(self, ne_m: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Metres from each ground point (..., 2) to the nearest unsafe sample (0 on or off the map)."""
+        p = np.asarray(ne_m, dtype=np.float64)
+        i = np.rint((p[..., 0] - self.origin_ne_m[0]) / self.spacing_m)
+        j = np.rint((p[..., 1] - self.origin_ne_m[1]) / self.spacing_m)
+        ok = np.isfinite(i) & np.isfinite(j) & (i >= 0) & (j >= 0) & (i < self.shape[0]) & (j < self.shape[1])
+        ii = np.where(ok, i, 0).astype(np.intp)
+        jj = np.where(ok, j, 0).astype(np.intp)
+        out: npt.NDArray[np.float64] = np.where(ok, self.clearance_m[ii, jj], 0.0).astype(np.float64)
+        return out
+
+    @property
+    def footprint_judge(self) -> Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]] | None:
+        """`clearance_at` in the judge role, else None."""
+        return self.clearance_at if self.params.role == "judge" else None
+
     def reset(self) -> None:
         """Forget the designated site (a new landing)."""
         self.site_ne_m = None
 
     def designate(self, pip_ne_m: tuple[float, float] | None, time_to_go_s: float | None,
                   contour: DescentContour, limits: SteeringLimits) -> tuple[float, float] | None:
-        """The site to steer to: chosen once, from the first PIP offered, then kept."""
+        """The site to steer to: chosen once, from the first PIP offered, then kept (none as a judge)."""
+        if self.params.role == "judge":
+            return None
         if self.site_ne_m is not None:
             return self.site_ne_m
         if pip_ne_m is None or time_to_go_s is None:

@@ -43,6 +43,7 @@ from hil import campaign_db
 from hil.errors import HilError, UsageError
 from hil.procs import free_port, python_command, remove_segments, zenoh_shm_segments
 from hil.sil import MODES as SIL_MODES
+from hil.sil import scenario_guidance
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +64,14 @@ CAMPAIGN_MODES: dict[str, dict[str, Any]] = {
     "guided-digital": dict(SIL_MODES["guided-digital"]),
     "oracle": {"steer": True},
     "guided": dict(SIL_MODES["guided"]),  # this project's best: see hil.sil.MODES
+    # `guided` with the true clearance of each window in its footprint-scale stage (below 200 m): how
+    # far a perfect judge of the footprints would take it (not a default mode)
+    "guided-truth-low": dict(SIL_MODES["guided"]),
+}
+#: Modes that fly with the true hazard map, and their [oracle] settings beyond the mask and margin.
+ORACLE_MODES: dict[str, dict[str, Any]] = {
+    "oracle": {},
+    "guided-truth-low": {"role": "judge"},
 }
 DEFAULT_MODES = ("unguided", "guided-lab", "guided-digital", "oracle", "guided")
 
@@ -233,10 +242,10 @@ def fsw_config(spec: CampaignSpec, mode: str, scenario_guidance: Mapping[str, An
     """The flight software's configuration tables for one run of `mode`."""
     guidance = {**dict(scenario_guidance), **CAMPAIGN_MODES[mode], **dict(spec.guidance.get(mode, {}))}
     config: dict[str, Any] = {"guidance": guidance, "executive": {**CAMPAIGN_EXECUTIVE, "cycle_s": cycle_s}}
-    if mode == "oracle":
+    if mode in ORACLE_MODES:
         if mask is None:
-            raise HilError("the oracle mode needs the hazard mask")
-        config["oracle"] = {"mask": str(mask), "margin_m": spec.oracle_margin_m}
+            raise HilError(f"the {mode} mode needs the hazard mask")
+        config["oracle"] = {"mask": str(mask), "margin_m": spec.oracle_margin_m, **ORACLE_MODES[mode]}
     return config
 
 
@@ -515,7 +524,7 @@ class _Context:
 
     def config_for(self, task: RunTask) -> dict[str, Any]:
         mask = None
-        if task.mode == "oracle":
+        if task.mode in ORACLE_MODES:
             mask = ensure_hazard_mask(self.spec, task.surface_seed, self.campaign_dir)
         return fsw_config(self.spec, task.mode, self.scenario_guidance, self.cycle_s, mask)
 
@@ -525,10 +534,10 @@ def _context(spec: CampaignSpec, campaign_dir: Path, keep_logs: bool) -> _Contex
     from avgs_fsw.params import from_mapping
 
     scenario = load_spec_scenario(spec)
-    guidance = dict(scenario.guidance)
+    guidance = scenario_guidance(scenario)
     # refuse a bad configuration before starting any process
     for m in spec.modes:
-        cfg = fsw_config(spec, m, guidance, scenario.run.cycle_s, Path("/nonexistent") if m == "oracle" else None)
+        cfg = fsw_config(spec, m, guidance, scenario.run.cycle_s, Path("/nonexistent") if m in ORACLE_MODES else None)
         cfg.pop("oracle", None)
         from_mapping(FswConfig, cfg, where=f"mode {m}")
     sfv = float(from_mapping(FswConfig, {"guidance": guidance}).guidance.sfv_full_deg)

@@ -82,6 +82,12 @@ class SilOptions:
     save_scans: bool = True
 
 
+def scenario_guidance(scenario: Scenario) -> dict[str, Any]:
+    """The scenario's [guidance] table, over the sun's place, which the flight software knows (the ephemeris)."""
+    return {"sun_elevation_deg": scenario.sun.elevation_deg, "sun_azimuth_deg": scenario.sun.azimuth_deg,
+            **scenario.guidance}
+
+
 def guidance_for_mode(scenario: Scenario, mode: str, explicit: Iterable[str] = ()) -> dict[str, Any]:
     """The [guidance] table the flight software gets for `mode`.
 
@@ -90,7 +96,7 @@ def guidance_for_mode(scenario: Scenario, mode: str, explicit: Iterable[str] = (
     """
     if mode not in MODES:
         raise UsageError(f"--mode {mode!r}: unknown (known: {', '.join(MODES)})")
-    table = dict(scenario.guidance)
+    table = scenario_guidance(scenario)
     out = {**table, **MODES[mode]}
     out.update({k: table[k] for k in explicit if k in table})
     return out

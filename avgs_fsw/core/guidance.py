@@ -24,7 +24,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -52,6 +52,8 @@ from avgs_fsw.core.spot import (
     best_spot,
     level_penalty,
     neighbourhood_max,
+    relief_heights,
+    relief_score,
     shadow_clearance,
     shadow_score,
     spot_map,
@@ -196,9 +198,25 @@ class GuidanceParams:
     spot_window_m: float = param(4.0, unit="m", min=0.1, max=1000.0,
                                  doc="width on the ground of the windows scored below `spot_alt_m` "
                                      "(the lander's footprint and a margin)")
-    spot_score: str = param("texture", choices=("texture", "shadow"),
-                            doc="below `spot_alt_m`, how windows are scored: their fine texture, or "
-                                "their distance from the nearest large shadow (avgs_fsw.core.spot)")
+    spot_score: str = param("texture", choices=("texture", "shadow", "relief"),
+                            doc="below `spot_alt_m`, how windows are scored: their fine texture, "
+                                "their distance from the nearest large shadow, or the highest ground "
+                                "within a footprint of their centre, from the shading under the sun "
+                                "(avgs_fsw.core.spot)")
+    sun_elevation_deg: float = param(0.0, unit="deg", min=0.0, max=90.0,
+                                     doc="the sun above the horizon (from the ephemeris), for "
+                                         "`spot_score = relief`; 0: not known")
+    sun_azimuth_deg: float = param(0.0, unit="deg", min=-360.0, max=360.0,
+                                   doc="direction to the sun from north toward east, for `spot_score = relief`")
+    relief_footprint_m: float = param(2.85, unit="m", min=0.1, max=100.0,
+                                      doc="with `spot_score = relief`: the width over which the highest "
+                                          "ground counts (the lander's footprint)")
+    relief_level_m: float = param(3.0, unit="m", min=0.1, max=100.0,
+                                  doc="with `spot_score = relief`: the ground over which the flat "
+                                      "ground's brightness is taken")
+    relief_highpass_m: float = param(3.0, unit="m", min=0.1, max=100.0,
+                                     doc="with `spot_score = relief`: heights are relative to their mean "
+                                         "over this length along the sun")
     shadow_threshold: float = param(0.25, unit="1", min=0.01, max=0.99,
                                     doc="with `spot_score = shadow`: a sample this fraction darker than "
                                         "the mean of the 2 m around it is in shadow")
@@ -254,6 +272,9 @@ class GuidanceParams:
             raise ParamError("thrust_accel_min_mps2 must not exceed thrust_accel_max_mps2")
         if sum(x * x for x in self.mount_q_wxyz) < 1e-6:
             raise ParamError("mount_q_wxyz: zero quaternion")
+        if self.spot_score == "relief" and not 0.0 < self.sun_elevation_deg < 90.0:
+            raise ParamError(f"spot_score: 'relief' needs a sun between the horizon and the zenith: "
+                             f"sun_elevation_deg is {self.sun_elevation_deg}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -267,6 +288,10 @@ class GuidanceInputs:
     designated_site_ne_m: tuple[float, float] | None = None
     """A site designated from outside the camera (an onboard hazard map, a ground station):
     while given, the step steers to it every cycle, makes no scan-based choice and asks for no scans."""
+    footprint_judge: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]] | None = None
+    """A judge that knows the ground (a study's upper bound, not a flight input): metres from each
+    ground point (..., 2) to unsafe ground. While given, the footprint-scale choice scores its windows
+    by it instead of by the image; the subframe choices above `spot_alt_m` are unchanged."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -867,7 +892,8 @@ def _divert_factor(points: npt.NDArray[np.float64], s: GuidanceState, pred: Impa
 
 def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float, pred: ImpactPrediction,
                  params: GuidanceParams, window_fraction: float = 0.0, distinct_ratio: float = 0.0,
-                 max_level: float = 0.0) -> tuple[tuple[float, float], tuple[int, int], float] | None:
+                 max_level: float = 0.0, judge: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]] | None = None,
+                 ) -> tuple[tuple[float, float], tuple[int, int], float] | None:
     """The best-scoring reachable window of the scan: (ground point, subframe holding it, score).
 
     The window is `spot_window_m` wide, or `window_fraction` of the scan's
@@ -895,11 +921,24 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
         clearance = shadow_clearance(scan.subframes, width_m / across, params.shadow_threshold,
                                      params.shadow_min_area_m2)
         score = shadow_score(clearance, sm, params.shadow_cap_m, params.shadow_texture_weight)
+    elif params.spot_score == "relief":
+        toward_sun = _sun_in_mosaic(pose, req, ground_z, params)
+        if toward_sun is None:
+            return None
+        sample_m = width_m / across
+        heights = relief_heights(scan.subframes, sample_m, toward_sun, params.sun_elevation_deg,
+                                 params.relief_level_m, params.relief_highpass_m)
+        score = relief_score(heights, sm, max(1, int(round(params.relief_footprint_m / sample_m))))
     if params.spot_level_weight > 0.0:
         score = score + params.spot_level_weight * level_penalty(sm.level)
     if params.spot_neighbourhood > 0:
         score = neighbourhood_max(score, params.spot_neighbourhood)
     ground = rays_to_ground(pose, sm.center_tan, ground_z)
+    if judge is not None:
+        # the ground's truth in place of the image: 1 - clearance / 3 m, then the texture orders the clear ones
+        clear = np.minimum(np.nan_to_num(np.asarray(judge(ground), dtype=np.float64), nan=0.0), 3.0)
+        med = float(np.median(sm.score))
+        score = 1.0 - clear / 3.0 + 0.01 * (sm.score / med if med > 0.0 else 0.0)
     if params.divert_weight > 0.0:
         score = np.asarray(score * _divert_factor(ground, s, pred, width_m / req.grid[1], params))
     allowed = np.isfinite(ground[..., 0])
@@ -931,6 +970,27 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
     col = int(min(max((uv[0] - (cu - h)) / (2 * h) * cols, 0), cols - 1))
     row = int(min(max((uv[1] - (cv - h)) / (2 * h) * rows, 0), rows - 1))
     return (float(ground[pick][0]), float(ground[pick][1])), (row, col), float(score[pick])
+
+
+def _sun_in_mosaic(pose: CameraPose, request: ScanRequest, ground_z: float,
+                   params: GuidanceParams) -> tuple[float, float] | None:
+    """The direction toward the sun on the ground, in the scan mosaic (x along the elements, y down the lines).
+
+    From the ground points of the mosaic's centre and of a step along each of its
+    axes: the 2 x 2 map from mosaic to ground, inverted. None if a ray misses the ground.
+    """
+    cu, cv = request.center_tan
+    step = 0.01 * request.half_width_tan
+    g = rays_to_ground(pose, np.array([[cu, cv], [cu + step, cv], [cu, cv + step]]), ground_z)
+    if not np.all(np.isfinite(g)):
+        return None
+    jac = np.column_stack([g[1] - g[0], g[2] - g[0]])  # (north, east) per unit step along x and y
+    az = math.radians(params.sun_azimuth_deg)
+    try:
+        xy = np.linalg.solve(jac, np.array([math.cos(az), math.sin(az)]))
+    except np.linalg.LinAlgError:
+        return None
+    return float(xy[0]), float(xy[1])
 
 
 def _scan_bounds(pose: CameraPose, request: ScanRequest, ground_z: float) -> tuple[float, float, float, float] | None:
@@ -1004,7 +1064,8 @@ def _steer(s: GuidanceState, cyc: _Cycle, pred: ImpactPrediction, params: Guidan
 
 
 def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, pose_now: CameraPose,
-            ground_z: float, pred: ImpactPrediction, params: GuidanceParams) -> GuidanceState:
+            ground_z: float, pred: ImpactPrediction, params: GuidanceParams,
+            judge: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]] | None = None) -> GuidanceState:
     """Use a scan that passed its checks: score, choose, map, plan, and place the next scan."""
     fom = _score(scan, params, altitude_m(vehicle))
     pose_exp = _exposure_pose(scan, s)
@@ -1033,7 +1094,8 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
     keep = near is not None and not bool(near.any())
     if near is not None and near.any() and not near[idx]:
         idx = _best_inside(choice_fom, near, current, centres, pred)
-    if current is not None and params.hold_alt_m > 0.0 and altitude_m(vehicle) <= params.hold_alt_m:
+    holding = s.site_ne_m is not None and params.hold_alt_m > 0.0 and altitude_m(vehicle) <= params.hold_alt_m
+    if holding and current is not None:
         idx = current
     cyc.foms = tuple(tuple(float(x) for x in row) for row in fom)
     s = replace(s, scans_accepted=s.scans_accepted + 1, last_scan_t_us=scan.t_exposure_us,
@@ -1041,20 +1103,21 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
     cand = (float(centres[idx][0]), float(centres[idx][1]))
     kept_idx = current if current is not None else (params.grid[0] // 2, params.grid[1] // 2)
     survey = params.survey_window_fraction > 0.0 and s.site_ne_m is None
-    spot = params.spot_alt_m > 0.0 and altitude_m(vehicle) <= params.spot_alt_m and s.site_ne_m is not None
+    spot = (params.spot_alt_m > 0.0 and altitude_m(vehicle) <= params.spot_alt_m and s.site_ne_m is not None
+            and not holding)
     if survey or spot:
         if survey:
             got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, params.survey_window_fraction,
                                params.survey_distinct_ratio, params.survey_max_level)
         else:
-            got = _spot_choice(s, scan, pose_exp, ground_z, pred, params)
+            got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, judge=judge)
         if got is not None:
             cand, idx, _ = got
         elif s.site_ne_m is not None:
             cand, idx = s.site_ne_m, kept_idx  # nothing reachable beats it: keep the site
         keep = False
-    if keep and s.site_ne_m is not None:
-        # no subframe near the site: keep it, and look at it again next cycle
+    if (keep or holding) and s.site_ne_m is not None:
+        # no subframe near the site, or below the hold altitude: keep it (and look at it again next cycle)
         cand, idx = s.site_ne_m, kept_idx
     alt = altitude_m(vehicle)
     if math.isfinite(cand[0]) and math.isfinite(cand[1]) and s.site_ne_m is not None:
@@ -1151,7 +1214,8 @@ def _active(s: GuidanceState, cyc: _Cycle, inputs: GuidanceInputs, vehicle: Vehi
             problem = _scan_problem(scan, s, cyc.now_us, params)
             if problem is None:
                 try:
-                    return _decide(s, cyc, scan, vehicle, pose_now, ground_z, pred, params)
+                    return _decide(s, cyc, scan, vehicle, pose_now, ground_z, pred, params,
+                                   inputs.footprint_judge)
                 except InputError as exc:
                     problem = str(exc)
             cyc.event("scan_rejected", f"scan {key[1]} refused: {problem}", request_id=key[0],

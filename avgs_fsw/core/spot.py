@@ -154,6 +154,85 @@ def shadow_score(clearance_m: npt.ArrayLike, spots: SpotMap, cap_m: float,
     return out
 
 
+def relief_heights(subframes: npt.ArrayLike, sample_m: float, toward_sun_xy: tuple[float, float],
+                   sun_elevation_deg: float, level_m: float = 3.0,
+                   highpass_m: float = 3.0) -> npt.NDArray[np.float64]:
+    """Heights (m) of the ground under each mosaic sample, from its shading under a low sun.
+
+    Shape from shading along the sun: on a Lambertian ground under a sun at
+    elevation e, a slope of angle t rising toward the sun (and level across
+    it) has I / I_flat = sin(e - t) / sin e, so t = e - asin(sin e I / I_flat).
+    `I_flat` is the mean of the `level_m` around each sample (the albedo and
+    the camera's gain cancel); the slopes tan t are integrated along lines toward the sun
+    (`toward_sun_xy`: that direction in the mosaic, x along the elements, y
+    down the lines), and each line's unknown offset and drift are taken out by
+    subtracting the mean over `highpass_m` along it. A shadow (I = 0) gives
+    t = e, the slope of the sun's ray over it: a rock's height comes out
+    of the length of its shadow as well as of its lit face. Lines across the
+    sun are independent, so the heights are relative within `highpass_m`,
+    which is what a footprint's obstacle is.
+    """
+    m = mosaic(subframes)
+    if not np.all(np.isfinite(m)):
+        raise InputError("subframes hold NaN or infinite values")
+    if not (math.isfinite(sample_m) and sample_m > 0.0):
+        raise InputError(f"sample size {sample_m} m: need a positive, finite size")
+    if not 0.0 < sun_elevation_deg < 90.0:
+        raise InputError(f"sun elevation {sun_elevation_deg} deg: need 0 < elevation < 90")
+    sx, sy = float(toward_sun_xy[0]), float(toward_sun_xy[1])
+    norm = math.hypot(sx, sy)
+    if not (math.isfinite(norm) and norm > 0.0):
+        raise InputError(f"direction to the sun {toward_sun_xy}: need a finite, non-zero vector")
+    c, s = sx / norm, sy / norm
+    h, w = m.shape
+    cy, cx = (h - 1) / 2.0, (w - 1) / 2.0
+    side = int(math.ceil(math.hypot(h, w))) + 2
+    half = (side - 1) / 2.0
+    # a frame whose rows run toward the sun: sample (b, a) of it lies at x = cx + a c - b s, y = cy + a s + b c
+    bb, aa = np.mgrid[0:side, 0:side].astype(np.float64)
+    aa -= half
+    bb -= half
+    rotated = ndimage.map_coordinates(m, [cy + aa * s + bb * c, cx + aa * c - bb * s], order=1, mode="reflect")
+    k_level = max(3, int(round(level_m / sample_m)))
+    flat = np.maximum(ndimage.uniform_filter(rotated, size=k_level, mode="reflect"), 1e-12)
+    e = math.radians(sun_elevation_deg)
+    tilt = e - np.arcsin(np.clip(rotated / flat * math.sin(e), 0.0, 1.0))
+    slope = np.tan(tilt)
+    z = np.cumsum(slope, axis=1) * sample_m
+    k_hp = max(3, int(round(highpass_m / sample_m)))
+    z -= ndimage.uniform_filter1d(z, size=k_hp, axis=1, mode="nearest")
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    dx, dy = xx - cx, yy - cy
+    out: npt.NDArray[np.float64] = ndimage.map_coordinates(
+        z, [half - dx * s + dy * c, half + dx * c + dy * s], order=1, mode="nearest")
+    return out
+
+
+def relief_score(heights_m: npt.ArrayLike, spots: SpotMap, footprint_samples: int,
+                 texture_weight: float = 0.01) -> npt.NDArray[np.float64]:
+    """Window scores from `relief_heights`: the highest ground within a footprint of each window's centre.
+
+    The highest relative height within `footprint_samples` (a square that
+    wide) of the centre, floored at zero, plus 0.02 m so that every score is
+    positive (the hysteresis of `best_spot` is a fraction of it), plus
+    `texture_weight` metres times the window's texture over the median
+    window's, which orders windows of equal relief by smoothness.
+    """
+    z = np.asarray(heights_m, dtype=np.float64)
+    if footprint_samples < 1:
+        raise InputError(f"footprint of {footprint_samples} samples: need >= 1")
+    top = ndimage.maximum_filter(z, size=int(footprint_samples), mode="nearest")
+    n, m = spots.score.shape
+    half = spots.window_samples // 2
+    ii = np.minimum(np.arange(n) * spots.stride + half, z.shape[0] - 1)
+    jj = np.minimum(np.arange(m) * spots.stride + half, z.shape[1] - 1)
+    at = np.maximum(top[np.ix_(ii, jj)], 0.0)
+    med = float(np.median(spots.score))
+    tex = spots.score / med if math.isfinite(med) and med > 0.0 else np.zeros_like(spots.score)
+    out: npt.NDArray[np.float64] = at + 0.02 + texture_weight * tex
+    return out
+
+
 def level_penalty(level: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """How far each window's mean level lies from the median window's, as a fraction of it.
 

@@ -74,3 +74,17 @@ def test_mask_file_round_trip_and_config(tmp_path: Path) -> None:
     np.savez(tmp_path / "bad.npz", heights=np.zeros((3, 3)))
     with pytest.raises(ParamError, match="not a hazard mask"):
         HazardOracle.from_file(OracleParams(mask=str(tmp_path / "bad.npz")))
+
+
+
+def test_as_a_judge_it_designates_nothing_and_tells_the_clearance() -> None:
+    o = HazardOracle(_mask(), (-50.0, -50.0), 1.0, OracleParams(role="judge"))
+    assert o.designate((0.0, 0.0), 30.0, DescentContour(), SteeringLimits()) is None
+    judge = o.footprint_judge
+    assert judge is not None
+    c = judge(np.array([[[20.0, 20.0], [0.0, 0.0]], [[-4.0, 0.0], [900.0, 0.0]]]))
+    assert c.shape == (2, 2)
+    assert c[0, 0] == pytest.approx(10.0, abs=0.5)  # the square's centre: 10 m to its edge
+    assert c[0, 1] == 0.0 and c[1, 1] == 0.0  # unsafe ground; off the map
+    assert 0.0 < c[1, 0] <= 2.0  # the 3 m strip
+    assert HazardOracle(_mask(), (-50.0, -50.0), 1.0).footprint_judge is None  # the designator is no judge

@@ -76,6 +76,9 @@ def test_mode_configuration() -> None:
     assert orc["oracle"]["mask"] == "/x/unsafe.npz"
     with pytest.raises(Exception, match="hazard mask"):
         fsw_config(spec, "oracle", {}, 1.0, None)
+    judged = fsw_config(spec, "guided-truth-low", {}, 1.0, Path("/x/unsafe.npz"))
+    assert judged["oracle"]["role"] == "judge" and judged["guidance"]["spot_alt_m"] == g["spot_alt_m"]
+    assert "role" not in orc["oracle"]  # the oracle itself designates
     assert _parse_guidance(["guided.hysteresis_margin=0.2", "guided.steering.max_bias_speed_mps=20"]) == {
         "guided": {"hysteresis_margin": "0.2", "steering": {"max_bias_speed_mps": "20"}}}
     with pytest.raises(UsageError):

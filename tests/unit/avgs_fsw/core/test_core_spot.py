@@ -15,6 +15,8 @@ from avgs_fsw.core.spot import (
     best_spot,
     level_penalty,
     mosaic,
+    relief_heights,
+    relief_score,
     shadow_clearance,
     shadow_score,
     spot_map,
@@ -137,6 +139,26 @@ def test_below_spot_alt_the_site_is_the_smooth_patch_not_a_subframe_centre() -> 
                                              for du in (-2 * h / 3, 0, 2 * h / 3) for dv in (-2 * h / 3, 0, 2 * h / 3)]), 0.0)
     assert min(math.dist(site, tuple(c)) for c in centres) > 2 * pix
     assert any(e.kind == "decision" for e in ev)
+
+
+@pytest.mark.parametrize("hold_alt_m", [0.0, 59.5])
+def test_below_the_hold_altitude_the_spot_stage_keeps_the_site(hold_alt_m: float) -> None:
+    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
+                            scan_placement="centre", spot_alt_m=100.0, spot_window_m=2.0, hold_alt_m=hold_alt_m,
+                            samples=(40, 40), activation_alt_m=1000.0)
+    pose = CameraPose((0.0, 0.0, -60.0), NADIR_NORTH_UP_Q)
+    s, cmd, _ = step(initial_state(), GuidanceInputs(0, _vehicle(0.0, 60.0), None), params)
+    assert cmd.scan_request is not None
+    scan = Scan(cmd.scan_request, 1, int(0.05 * S), rough_scan((75, 30), 9, seed=1), pose.pos_ned_m, pose.q_wxyz)
+    s, cmd, _ = step(s, GuidanceInputs(S, _vehicle(1.0, 60.0), scan), params)  # above the hold: a site
+    first = s.site_ne_m
+    assert first is not None and cmd.scan_request is not None
+    scan2 = Scan(cmd.scan_request, 2, int(1.05 * S), rough_scan((75, 30), 9, seed=2), pose.pos_ned_m, pose.q_wxyz)
+    s, _, _ = step(s, GuidanceInputs(2 * S, _vehicle(2.0, 59.0), scan2), params)
+    if hold_alt_m > 0.0:
+        assert s.site_ne_m == first  # 59 m is below the hold: the smoother spot is not taken
+    else:
+        assert s.site_ne_m != first
 
 
 def test_neighbourhood_max_takes_the_worst_around() -> None:
@@ -292,3 +314,127 @@ def test_the_spot_choice_keeps_to_the_site_bound(bounded: bool) -> None:
         assert box[0] <= site[0] <= box[1] and box[2] <= site[1] <= box[3]
     else:
         assert math.dist(site, disc) < 1.0  # unbounded: the smooth disc itself
+
+
+def _shaded_rocks(rocks: list[tuple[float, float, float, float]], sun_az_deg: float, n: int = 200,
+                  spacing_m: float = 0.05, seed: int = 0) -> np.ndarray:
+    """A nadir, north-up mosaic (rows southward) of flat ground with rocks (north_m, east_m, radius_m, height_m).
+
+    Shaded by the simulator's own photometry (Lambert, cast shadows) under a 30 deg sun, on an albedo that
+    rises by a quarter from west to east, with a few millimetres of fine relief.
+    """
+    from sim_bridge.surface.shading import Sun, cast_shadows, cos_incidence
+
+    rng = np.random.default_rng(seed)
+    nn, ee = np.mgrid[0:n, 0:n] * spacing_m
+    z = 0.003 * rng.standard_normal((n, n))
+    for rn, re_, r, h in rocks:
+        d2 = ((nn - rn) ** 2 + (ee - re_) ** 2) / (r * r)
+        z = np.maximum(z, h * np.sqrt(np.clip(1.0 - d2, 0.0, None)))
+    z32 = z.astype(np.float32)
+    sun = Sun(30.0, sun_az_deg)
+    albedo = 0.7 + 0.2 * ee / ee.max()
+    rad = albedo * np.maximum(cos_incidence(z32, spacing_m, sun), 0.0) * (1.0 - cast_shadows(z32, spacing_m, sun))
+    return mosaic_to_subframes(rad[::-1].astype(np.float32), (5, 5), (n // 5, n // 5))
+
+
+@pytest.mark.parametrize("sun_az", [270.0, 300.0, 45.0])
+def test_relief_heights_tell_a_tall_rock_from_a_low_one_by_their_shading(sun_az: float) -> None:
+    tall, low = (3.0, 3.0, 0.5, 0.30), (7.0, 7.0, 0.4, 0.08)
+    sub = _shaded_rocks([tall, low], sun_az)
+    a = math.radians(sun_az)
+    toward = (math.sin(a), -math.cos(a))  # x east, y south in a north-up mosaic
+    z = relief_heights(sub, 0.05, toward, 30.0)
+    rows, cols = np.mgrid[0:200, 0:200]
+    north, east = (199 - rows) * 0.05, cols * 0.05
+
+    def peak(rock: tuple[float, float, float, float]) -> float:
+        return float(z[np.hypot(north - rock[0], east - rock[1]) < rock[2] + 0.3].max())
+
+    far = (np.hypot(north - tall[0], east - tall[1]) > 2.5) & (np.hypot(north - low[0], east - low[1]) > 2.5) \
+        & (rows > 20) & (rows < 180) & (cols > 20) & (cols < 180)
+    assert 0.15 < peak(tall) < 0.45  # 0.22 m measured: relative to the mean over 3 m along the sun
+    assert peak(low) < 0.4 * peak(tall)
+    assert float(np.abs(z[far]).max()) < 0.05  # flat ground is flat, whatever its albedo
+    # the same scene taken with the sun on the wrong side: the tall rock is no longer measured right
+    wrong = relief_heights(sub, 0.05, (-toward[0], -toward[1]), 30.0)
+    near_tall = np.hypot(north - tall[0], east - tall[1]) < tall[2] + 0.3
+    assert abs(float(wrong[near_tall].max()) - peak(tall)) > 0.05 or float(wrong[near_tall].min()) < -0.1
+
+
+def test_relief_score_puts_the_footprint_between_the_tall_rocks() -> None:
+    # tall rocks everywhere but around (5, 5) m; low ones there
+    rocks = [(0.7 + 1.6 * i, 0.7 + 1.6 * j, 0.35, 0.28) for i in range(6) for j in range(6)
+             if math.hypot(0.7 + 1.6 * i - 5.0, 0.7 + 1.6 * j - 5.0) > 2.6]
+    rocks += [(5.0, 5.0, 0.3, 0.06), (4.2, 5.6, 0.3, 0.06)]
+    sub = _shaded_rocks(rocks, 270.0, seed=3)
+    sm = spot_map(sub, request(half=0.1), window_samples=40)
+    z = relief_heights(sub, 0.05, (-1.0, 0.0), 30.0)
+    score = relief_score(z, sm, footprint_samples=30)
+    assert np.all(score > 0.0)
+    pick = best_spot(score, np.ones_like(score, dtype=bool))
+    assert pick is not None
+    u, v = sm.center_tan[pick]
+    row, col = (v + 0.1) / 0.2 * 200, (u + 0.1) / 0.2 * 200
+    north, east = (199 - row) * 0.05, col * 0.05
+    tall = [(n, e) for n, e, _, h in rocks if h > 0.2]
+    assert min(math.hypot(north - n, east - e) for n, e in tall) > 1.1  # the 1.5 m square misses every tall rock
+    assert math.hypot(north - 5.0, east - 5.0) < 2.0
+    with pytest.raises(InputError, match="footprint"):
+        relief_score(z, sm, footprint_samples=0)
+
+
+def test_relief_inputs_and_the_missing_sun_are_named() -> None:
+    sub = _shaded_rocks([], 270.0)
+    with pytest.raises(InputError, match="sun elevation"):
+        relief_heights(sub, 0.05, (1.0, 0.0), 90.0)
+    with pytest.raises(InputError, match="direction to the sun"):
+        relief_heights(sub, 0.05, (0.0, 0.0), 30.0)
+    with pytest.raises(InputError, match="sample size"):
+        relief_heights(sub, -1.0, (1.0, 0.0), 30.0)
+    with pytest.raises(ParamError, match="sun_elevation_deg"):
+        GuidanceParams(spot_score="relief")
+    assert GuidanceParams(spot_score="relief", sun_elevation_deg=30.0).spot_score == "relief"
+
+
+@pytest.mark.parametrize(("yaw_deg", "sun_az"), [(0.0, 270.0), (90.0, 270.0), (30.0, 300.0)])
+def test_the_sun_is_put_in_the_mosaic_through_the_cameras_pose(yaw_deg: float, sun_az: float) -> None:
+    from avgs_fsw.core.guidance import _sun_in_mosaic
+    from avgs_fsw.core.rotation import quat_from_axis_angle, quat_multiply
+
+    yaw = quat_from_axis_angle((0.0, 0.0, 1.0), math.radians(yaw_deg))
+    pose = CameraPose((0.0, 0.0, -80.0), quat_multiply(yaw, NADIR_NORTH_UP_Q))
+    req = request(center=(0.02, -0.01))
+    xy = _sun_in_mosaic(pose, req, 0.0, GuidanceParams(sun_elevation_deg=30.0, sun_azimuth_deg=sun_az))
+    assert xy is not None
+    # a step along that mosaic direction moves the ground point toward the sun
+    c = np.asarray(req.center_tan)
+    g = rays_to_ground(pose, np.array([c, c + 1e-3 * np.asarray(xy) / math.hypot(*xy)]), 0.0)
+    d = (g[1] - g[0]) / np.linalg.norm(g[1] - g[0])
+    a = math.radians(sun_az)
+    assert d == pytest.approx([math.cos(a), math.sin(a)], abs=1e-6)
+
+
+def test_a_judge_of_the_ground_replaces_the_image_in_the_spot_choice() -> None:
+    from dataclasses import replace
+
+    from avgs_fsw.core.guidance import _spot_choice
+    from avgs_fsw.core.impact import ImpactPrediction
+
+    params = GuidanceParams(fom="gradient", rule="min", spot_alt_m=100.0, spot_window_m=2.0, samples=(40, 40))
+    pose = CameraPose((0.0, 0.0, -60.0), NADIR_NORTH_UP_Q)
+    scan = Scan(request(half=0.1), 1, 0, rough_scan((75, 30), 9, seed=4), pose.pos_ned_m, pose.q_wxyz)
+    disc = ray_to_ground(pose, -0.1 + 0.2 * 30.5 / 120, -0.1 + 0.2 * 75.5 / 120, 0.0)
+    assert disc is not None
+    s = replace(initial_state(), site_ne_m=(0.0, 0.0))
+    pred = ImpactPrediction((0.0, 0.0), 10.0, 5.0, 0.0, 0.0, 0.0)
+    by_image = _spot_choice(s, scan, pose, 0.0, pred, params)
+    assert by_image is not None and math.dist(by_image[0], disc) < 1.0  # the image's smooth disc
+    # a judge that knows the only clear ground lies at (2, -3) m, away from the smooth-looking disc
+    target = np.array([2.0, -3.0])
+
+    def judge(ne: np.ndarray) -> np.ndarray:
+        return np.maximum(0.0, 3.0 - np.linalg.norm(ne - target, axis=-1))
+
+    by_truth = _spot_choice(s, scan, pose, 0.0, pred, params, judge=judge)
+    assert by_truth is not None and math.dist(by_truth[0], tuple(target)) < 0.6
