@@ -198,6 +198,10 @@ class GuidanceParams:
     spot_window_m: float = param(4.0, unit="m", min=0.1, max=1000.0,
                                  doc="width on the ground of the windows scored below `spot_alt_m` "
                                      "(the lander's footprint and a margin)")
+    spot_window_fraction: float = param(0.0, unit="1", min=0.0, max=0.5,
+                                        doc="below `spot_alt_m`, the windows are at least this fraction of "
+                                            "the scan's width wide (wider than a footprint high up, where a "
+                                            "rock is a sample or less); 0: `spot_window_m` throughout")
     spot_score: str = param("texture", choices=("texture", "shadow", "relief"),
                             doc="below `spot_alt_m`, how windows are scored: their fine texture, "
                                 "their distance from the nearest large shadow, or the highest ground "
@@ -1110,7 +1114,7 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
             got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, params.survey_window_fraction,
                                params.survey_distinct_ratio, params.survey_max_level)
         else:
-            got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, judge=judge)
+            got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, params.spot_window_fraction, judge=judge)
         if got is not None:
             cand, idx, _ = got
         elif s.site_ne_m is not None:

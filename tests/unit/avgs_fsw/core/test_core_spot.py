@@ -161,6 +161,44 @@ def test_below_the_hold_altitude_the_spot_stage_keeps_the_site(hold_alt_m: float
         assert s.site_ne_m != first
 
 
+@pytest.mark.parametrize("fraction", [0.0, 0.2])
+def test_spot_windows_can_be_a_fraction_of_the_scan_wide(fraction: float) -> None:
+    # a flat speck 5 samples across at (20, 100) and a wide, nearly flat disc at (80, 30)
+    rng = np.random.default_rng(7)
+    img = 0.5 + 0.2 * (rng.random((120, 120)) - 0.5)
+    yy, xx = np.mgrid[0:120, 0:120]
+    disc = (yy - 80) ** 2 + (xx - 30) ** 2 <= 15 ** 2
+    img[disc] = 0.5 + 0.03 * (rng.random(int(disc.sum())) - 0.5)
+    img[18:23, 98:103] = 0.5
+    sub = mosaic_to_subframes(img.astype(np.float32), (3, 3), (40, 40))
+    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
+                            scan_placement="centre", spot_alt_m=100.0, spot_window_m=0.5,
+                            spot_window_fraction=fraction, samples=(40, 40), activation_alt_m=1000.0)
+    pose = CameraPose((0.0, 0.0, -60.0), NADIR_NORTH_UP_Q)
+    s, cmd, _ = step(initial_state(), GuidanceInputs(0, _vehicle(0.0, 60.0), None), params)
+    assert cmd.scan_request is not None
+    first = Scan(cmd.scan_request, 1, int(0.05 * S), rough_scan(None, 0, seed=1), pose.pos_ned_m, pose.q_wxyz)
+    s, cmd, _ = step(s, GuidanceInputs(S, _vehicle(1.0, 60.0), first), params)
+    req = cmd.scan_request
+    assert req is not None and s.site_ne_m is not None
+    s, _, _ = step(s, GuidanceInputs(2 * S, _vehicle(2.0, 59.0), Scan(req, 2, int(1.05 * S), sub, pose.pos_ned_m,
+                                                                      pose.q_wxyz)), params)
+    h = req.half_width_tan
+
+    def ground(row: float, col: float) -> tuple[float, float]:
+        g = ray_to_ground(pose, req.center_tan[0] - h + 2 * h * col / 120, req.center_tan[1] - h + 2 * h * row / 120, 0.0)
+        assert g is not None
+        return g
+
+    assert s.site_ne_m is not None
+    speck, wide = ground(20.5, 100.5), ground(80.5, 30.5)
+    if fraction > 0.0:  # windows of 24 samples: the speck is lost in the rough ground around it
+        assert math.dist(s.site_ne_m, wide) < math.dist(s.site_ne_m, speck)
+        assert math.dist(s.site_ne_m, wide) < 2 * h * 60.0 * 8 / 120
+    else:  # windows of a sample or two: the flat speck wins
+        assert math.dist(s.site_ne_m, speck) < 2 * h * 60.0 * 4 / 120
+
+
 def test_neighbourhood_max_takes_the_worst_around() -> None:
     from avgs_fsw.core.spot import neighbourhood_max
 
