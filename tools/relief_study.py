@@ -19,7 +19,7 @@ import sys
 
 import cv2
 import numpy as np
-from scan_register import texture_map
+from scan_register import register, texture_map
 from scan_study import load_scans
 from scipy import ndimage as ndi
 
@@ -49,21 +49,9 @@ def main(root: str, max_alt_m: float) -> None:
     for ob in load_scans(root):
         if ob["alt"] > max_alt_m:
             continue
-        m = ob["m"].astype(np.float64)
+        r = register(ob, rad, clear, o, s)
+        m, ne, cl, gsd = r["m"], r["ne"], r["clear"], r["gsd"]
         n = m.shape[0]
-        yy, xx = np.mgrid[0:n, 0:n].astype(np.float32)
-        pts = np.stack([xx + 0.5, yy + 0.5], -1).reshape(1, -1, 2).astype(np.float64)
-        ne = cv2.perspectiveTransform(pts, ob["H"])[0].reshape(n, n, 2)
-        mi = ((ne[..., 0] - o[0]) / s).astype(np.float32)
-        mj = ((ne[..., 1] - o[1]) / s).astype(np.float32)
-        truth = cv2.remap(rad, mj, mi, cv2.INTER_LINEAR).astype(np.float64)
-        (dx, dy), _ = cv2.phaseCorrelate(truth / max(truth.mean(), 1e-9), m / m.mean(),
-                                         cv2.createHanningWindow((n, n), cv2.CV_64F))
-        mi2 = cv2.remap(mi, xx - np.float32(dx), yy - np.float32(dy), cv2.INTER_LINEAR)
-        mj2 = cv2.remap(mj, xx - np.float32(dx), yy - np.float32(dy), cv2.INTER_LINEAR)
-        cl = cv2.remap(clear, mj2, mi2, cv2.INTER_NEAREST)
-        edge = cv2.perspectiveTransform(np.array([[[0.0, n / 2], [n, n / 2]]]), ob["H"])[0]
-        gsd = float(np.hypot(*(edge[1] - edge[0]))) / n
         w = max(2, round(4.0 / gsd))
         gy, gx = np.mgrid[0:n:4, 0:n:4]
         near = (np.hypot(gx - n / 2, gy - n / 2) <= n / 2) & (gy >= w // 2) & (gy < n - w // 2) \

@@ -44,6 +44,35 @@ def texture_map(m: np.ndarray, w: int) -> np.ndarray:
     return out
 
 
+def register(ob: dict, rad: np.ndarray, clear: np.ndarray, origin_ne_m: tuple[float, float],
+             spacing_m: float) -> dict:
+    """One scan of `scan_study.load_scans` registered to the truth.
+
+    The shaded truth `rad` is sampled through the flight software's mapping of the
+    scan (`ob["H"]`) and lined up with the scan by phase correlation. Returned: the
+    mosaic `m`, its mapped ground `ne` (n, n, 2), the `truth` as mapped and
+    `registered`, the clearance `clear` from unsafe ground under each registered
+    sample, the offset (`dx`, `dy`) in samples and the sample size `gsd` (m).
+    """
+    m = ob["m"].astype(np.float64)
+    n = m.shape[0]
+    yy, xx = np.mgrid[0:n, 0:n].astype(np.float32)
+    pts = np.stack([xx + 0.5, yy + 0.5], -1).reshape(1, -1, 2).astype(np.float64)
+    ne = cv2.perspectiveTransform(pts, ob["H"])[0].reshape(n, n, 2)
+    mi = ((ne[..., 0] - origin_ne_m[0]) / spacing_m).astype(np.float32)
+    mj = ((ne[..., 1] - origin_ne_m[1]) / spacing_m).astype(np.float32)
+    truth = cv2.remap(rad, mj, mi, cv2.INTER_LINEAR).astype(np.float64)
+    (dx, dy), _ = cv2.phaseCorrelate(truth / max(truth.mean(), 1e-9), m / m.mean(),
+                                     cv2.createHanningWindow((n, n), cv2.CV_64F))
+    mi2 = cv2.remap(mi, xx - np.float32(dx), yy - np.float32(dy), cv2.INTER_LINEAR)
+    mj2 = cv2.remap(mj, xx - np.float32(dx), yy - np.float32(dy), cv2.INTER_LINEAR)
+    registered = cv2.remap(rad, mj2, mi2, cv2.INTER_LINEAR).astype(np.float64)
+    edge = cv2.perspectiveTransform(np.array([[[0.0, n / 2], [n, n / 2]]]), ob["H"])[0]
+    gsd = float(np.hypot(*(edge[1] - edge[0]))) / n
+    return {"m": m, "ne": ne, "truth": truth, "registered": registered, "dx": float(dx), "dy": float(dy),
+            "clear": cv2.remap(clear, mj2, mi2, cv2.INTER_NEAREST), "gsd": gsd}
+
+
 def main(root: str, max_alt_m: float, save: str | None = None) -> None:
     sc = load_scenario("paper-lab")
     surf = cached_surface(sc.surface_preset, sc.surface_params, 1)
@@ -57,27 +86,14 @@ def main(root: str, max_alt_m: float, save: str | None = None) -> None:
     for ob in load_scans(root):
         if ob["alt"] > max_alt_m:
             continue
-        m = ob["m"].astype(np.float64)
+        r = register(ob, rad, clear, o, s)
+        m, truth, registered, gsd, cl = r["m"], r["truth"], r["registered"], r["gsd"], r["clear"]
         n = m.shape[0]
-        yy, xx = np.mgrid[0:n, 0:n].astype(np.float32)
-        pts = np.stack([xx + 0.5, yy + 0.5], -1).reshape(1, -1, 2).astype(np.float64)
-        ne = cv2.perspectiveTransform(pts, ob["H"])[0].reshape(n, n, 2)
-        mi = ((ne[..., 0] - o[0]) / s).astype(np.float32)
-        mj = ((ne[..., 1] - o[1]) / s).astype(np.float32)
-        truth = cv2.remap(rad, mj, mi, cv2.INTER_LINEAR).astype(np.float64)
-        (dx, dy), _ = cv2.phaseCorrelate(truth / max(truth.mean(), 1e-9), m / m.mean(),
-                                         cv2.createHanningWindow((n, n), cv2.CV_64F))
-        mi2 = cv2.remap(mi, xx - np.float32(dx), yy - np.float32(dy), cv2.INTER_LINEAR)
-        mj2 = cv2.remap(mj, xx - np.float32(dx), yy - np.float32(dy), cv2.INTER_LINEAR)
-        registered = cv2.remap(rad, mj2, mi2, cv2.INTER_LINEAR).astype(np.float64)
-        edge = cv2.perspectiveTransform(np.array([[[0.0, n / 2], [n, n / 2]]]), ob["H"])[0]
-        gsd = float(np.hypot(*(edge[1] - edge[0]))) / n
-        offsets.append(float(np.hypot(dx, dy)) * gsd)
+        offsets.append(float(np.hypot(r["dx"], r["dy"])) * gsd)
         if truth.std() > 0:
             before.append(float(np.corrcoef(m.ravel(), truth.ravel())[0, 1]))
         if registered.std() > 0:
             after.append(float(np.corrcoef(m.ravel(), registered.ravel())[0, 1]))
-        cl = cv2.remap(clear, mj2, mi2, cv2.INTER_NEAREST)
         if save is not None:
             registered_scans.append({"run": Path(ob["run"]).name, "alt": ob["alt"], "m": ob["m"].astype(np.float32),
                                      "clearance": cl.astype(np.float32), "gsd": gsd})
