@@ -395,7 +395,8 @@ avgs report {html.escape(str(campaign_dir))}</pre>
 processes (MAVLink over UDP, scans over Zenoh). Verdict: the touchdown judge (slope, obstacle under the Viking
 footprint, speeds). Modes: unguided (observe only); guided-lab (lab rating, minimum rule); guided-digital (digital
 figure of merit, row-and-column rule); oracle (knows the true hazard map, takes the nearest well-clear safe site
-reachable from the PIP at activation: the upper bound); guided (this project's guidance). Data: campaign.sqlite
+reachable from the PIP at activation: the upper bound); guided (this project's guidance); guided-truth-low, when
+flown (guided with the true clearance of each footprint window below 200 m: a study's bound). Data: campaign.sqlite
 (table runs), summary.json.</p>
 </body></html>
 """
