@@ -193,6 +193,20 @@ def test_sil_set_guidance_wins_over_the_mode() -> None:
         guidance_for_mode(sc, "nomode")
 
 
+
+def test_the_flight_software_is_told_where_the_sun_is() -> None:
+    from hil.sil import guidance_for_mode, scenario_guidance
+    from sim_bridge.scenario import load_scenario
+
+    sc = load_scenario("paper-lab", {"sun": {"elevation_deg": "45", "azimuth_deg": "120"}})
+    for mode in ("guided", "unguided"):
+        g = guidance_for_mode(sc, mode)
+        assert (float(g["sun_elevation_deg"]), float(g["sun_azimuth_deg"])) == (45.0, 120.0)
+    # a sun set in the scenario's own [guidance] (a wrong ephemeris, say) stands
+    wrong = load_scenario("paper-lab", {"guidance": {"sun_azimuth_deg": "90"}})
+    assert float(scenario_guidance(wrong)["sun_azimuth_deg"]) == 90.0
+
+
 def test_the_hazard_lookup_folds_points_off_the_grid_on_the_mirrored_world(tmp_path: Path) -> None:
     import numpy as np
 
