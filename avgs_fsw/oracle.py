@@ -24,7 +24,6 @@ import logging
 import math
 import os
 import tempfile
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from avgs_fsw.core.contour import DescentContour
+from avgs_fsw.core.guidance import FootprintJudge
 from avgs_fsw.core.steering import SteeringLimits
 from avgs_fsw.errors import InputError, ParamError
 from avgs_fsw.params import param
@@ -156,7 +156,7 @@ class HazardOracle:
         return out
 
     @property
-    def footprint_judge(self) -> Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]] | None:
+    def footprint_judge(self) -> FootprintJudge | None:
         """`clearance_at` in the judge role, else None."""
         return self.clearance_at if self.params.role == "judge" else None
 

@@ -73,6 +73,9 @@ from avgs_fsw.core.vehicle import VehicleState
 from avgs_fsw.errors import InputError, ParamError
 from avgs_fsw.params import param
 
+FootprintJudge = Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]]
+"""Metres from each ground point (..., 2) to unsafe ground: a judge that knows the ground."""
+
 log = logging.getLogger(__name__)
 
 _US = 1_000_000
@@ -292,7 +295,7 @@ class GuidanceInputs:
     designated_site_ne_m: tuple[float, float] | None = None
     """A site designated from outside the camera (an onboard hazard map, a ground station):
     while given, the step steers to it every cycle, makes no scan-based choice and asks for no scans."""
-    footprint_judge: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]] | None = None
+    footprint_judge: FootprintJudge | None = None
     """A judge that knows the ground (a study's upper bound, not a flight input): metres from each
     ground point (..., 2) to unsafe ground. While given, the footprint-scale choice scores its windows
     by it instead of by the image; the subframe choices above `spot_alt_m` are unchanged."""
@@ -896,16 +899,17 @@ def _divert_factor(points: npt.NDArray[np.float64], s: GuidanceState, pred: Impa
 
 def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float, pred: ImpactPrediction,
                  params: GuidanceParams, window_fraction: float = 0.0, distinct_ratio: float = 0.0,
-                 max_level: float = 0.0, judge: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]] | None = None,
+                 max_level: float = 0.0, judge: FootprintJudge | None = None,
                  ) -> tuple[tuple[float, float], tuple[int, int], float] | None:
     """The best-scoring reachable window of the scan: (ground point, subframe holding it, score).
 
     The window is `spot_window_m` wide, or `window_fraction` of the scan's
     width if that is more. With `distinct_ratio`, the best window counts only if
     its score is at most that fraction of the median window's; with `max_level`, no
-    window brighter than that many times the median window's counts. None: no window can
-    be placed or reached, none is distinct enough, or none beats the current site
-    by the hysteresis margin (the site is then kept).
+    window brighter than that many times the median window's counts. With `judge`, the
+    windows are scored by the true clearance at their ground points instead of by the
+    image. None: no window can be placed or reached, none is distinct enough, or none
+    beats the current site by the hysteresis margin (the site is then kept).
     """
     req = scan.request
     h = req.half_width_tan
@@ -1069,7 +1073,7 @@ def _steer(s: GuidanceState, cyc: _Cycle, pred: ImpactPrediction, params: Guidan
 
 def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, pose_now: CameraPose,
             ground_z: float, pred: ImpactPrediction, params: GuidanceParams,
-            judge: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]] | None = None) -> GuidanceState:
+            judge: FootprintJudge | None = None) -> GuidanceState:
     """Use a scan that passed its checks: score, choose, map, plan, and place the next scan."""
     fom = _score(scan, params, altitude_m(vehicle))
     pose_exp = _exposure_pose(scan, s)
