@@ -134,6 +134,8 @@ class Executive:
                  designator: SiteDesignator | None = None, on_cycle: CycleHook | None = None) -> None:
         self.link = link
         self.designator = designator
+        # a designator that judges footprints instead (avgs_fsw.oracle in its judge role) tells the step so
+        self._judge = getattr(designator, "footprint_judge", None)
         self.on_cycle = on_cycle
         self._last_pip: tuple[float, float] | None = None
         self._last_t_go_s: float | None = None
@@ -268,8 +270,7 @@ class Executive:
         if self.designator is not None:
             designated = self.designator.designate(self._last_pip, self._last_t_go_s, self.guidance.contour,
                                                    self.guidance.steering)
-        judge = getattr(self.designator, "footprint_judge", None)
-        self.state, cmds, events = step(self.state, GuidanceInputs(t_us, vehicle, scan, designated, judge),
+        self.state, cmds, events = step(self.state, GuidanceInputs(t_us, vehicle, scan, designated, self._judge),
                                         self.guidance)
         if cmds.pip_ne_m is not None:
             self._last_pip, self._last_t_go_s = cmds.pip_ne_m, cmds.time_to_go_s

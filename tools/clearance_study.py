@@ -15,12 +15,11 @@ median 0.7 m from the site).
 
 from __future__ import annotations
 
-import math
 import sys
 
 import cv2
 import numpy as np
-from scan_register import texture_map
+from scan_register import sample_size, texture_map, toward_sun, windows
 from scan_study import load_scans
 from scipy import ndimage as ndi
 
@@ -38,8 +37,6 @@ def main(root: str, cell_m: float) -> None:
     clear = ndi.distance_transform_edt(~unsafe) * surf.spacing_m
     o, sp = surf.origin_ne_m, surf.spacing_m
     sun = sc.sun.sun()
-    az = math.radians(sun.azimuth_deg)
-    toward = np.array([math.cos(az), math.sin(az)])
 
     def clearance(ne: np.ndarray) -> np.ndarray:
         i = np.rint((ne[..., 0] - o[0]) / sp).astype(int)
@@ -58,16 +55,9 @@ def main(root: str, cell_m: float) -> None:
         for ob in obs:
             m = ob["m"].astype(np.float64)
             n = m.shape[0]
-            edge = cv2.perspectiveTransform(np.array([[[0.0, n / 2], [n, n / 2]]]), ob["H"])[0]
-            gsd = float(np.hypot(*(edge[1] - edge[0]))) / n
-            centre = cv2.perspectiveTransform(np.array([[[n / 2, n / 2]]]), ob["H"])[0][0]
-            a = cv2.perspectiveTransform(np.array([[centre, centre + 5.0 * toward]]), np.linalg.inv(ob["H"]))[0]
-            d = a[1] - a[0]
-            z = relief_heights(m[None, None], gsd, (float(d[0]), float(d[1])), sun.elevation_deg)
-            w = max(2, round(4.0 / gsd))
-            gy, gx = np.mgrid[0:n:4, 0:n:4]
-            near = (np.hypot(gx - n / 2, gy - n / 2) <= n / 2) & (gy >= w // 2) & (gy < n - w // 2) \
-                & (gx >= w // 2) & (gx < n - w // 2)
+            gsd = sample_size(ob["H"], n)
+            z = relief_heights(m[None, None], gsd, toward_sun(ob["H"], n, sun.azimuth_deg), sun.elevation_deg)
+            w, gy, gx, near = windows(n, gsd)
             pts = np.stack([gx + 0.5, gy + 0.5], -1).reshape(1, -1, 2).astype(np.float64)
             ne = cv2.perspectiveTransform(pts, ob["H"])[0].reshape((*gy.shape, 2))
             relief = ndi.maximum_filter(z, max(2, round(2.85 / gsd)))[gy, gx]

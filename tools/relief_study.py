@@ -17,9 +17,8 @@ from __future__ import annotations
 import math
 import sys
 
-import cv2
 import numpy as np
-from scan_register import register, texture_map
+from scan_register import register, texture_map, toward_sun, windows
 from scan_study import load_scans
 from scipy import ndimage as ndi
 
@@ -43,29 +42,20 @@ def main(root: str, max_alt_m: float) -> None:
     rad = shade(surf, sun)
     clear = (ndi.distance_transform_edt(~unsafe) * surf.spacing_m).astype(np.float32)
     o, s = surf.origin_ne_m, surf.spacing_m
-    az = math.radians(sun.azimuth_deg)
-    toward_ne = np.array([math.cos(az), math.sin(az)])
     ranked: dict[tuple[str, str], list[float]] = {}
     for ob in load_scans(root):
         if ob["alt"] > max_alt_m:
             continue
         r = register(ob, rad, clear, o, s)
-        m, ne, cl, gsd = r["m"], r["ne"], r["clear"], r["gsd"]
+        m, cl, gsd = r["m"], r["clear"], r["gsd"]
         n = m.shape[0]
-        w = max(2, round(4.0 / gsd))
-        gy, gx = np.mgrid[0:n:4, 0:n:4]
-        near = (np.hypot(gx - n / 2, gy - n / 2) <= n / 2) & (gy >= w // 2) & (gy < n - w // 2) \
-            & (gx >= w // 2) & (gx < n - w // 2)
+        w, gy, gx, near = windows(n, gsd)
         safe = cl[gy, gx] > 0.0
         if not near.any() or safe[near].mean() >= 0.5:
             continue
-        # the direction toward the sun in the mosaic, through the scan's own mapping
-        centre = ne[n // 2, n // 2]
-        a = cv2.perspectiveTransform(np.array([[centre, centre + 5.0 * toward_ne]]), np.linalg.inv(ob["H"]))[0]
-        d = a[1] - a[0]
         tex = texture_map(m, w)
         dist = np.minimum(shadow_clearance(m[None, None], gsd), 99.0)
-        z = relief_heights(m[None, None], gsd, (float(d[0]), float(d[1])), sun.elevation_deg)
+        z = relief_heights(m[None, None], gsd, toward_sun(ob["H"], n, sun.azimuth_deg), sun.elevation_deg)
         scores = {"texture": tex,
                   "shadow": 1.0 - np.minimum(dist, 2.0) / 2.0 + 0.01 * tex / np.median(tex),
                   "relief": ndi.maximum_filter(z, max(2, round(2.85 / gsd)))}

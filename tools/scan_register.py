@@ -20,6 +20,7 @@ is written to FILE (a pickle) for `tools/window_study.py`.
 
 from __future__ import annotations
 
+import math
 import pickle
 import sys
 from pathlib import Path
@@ -42,6 +43,31 @@ def texture_map(m: np.ndarray, w: int) -> np.ndarray:
     g[:, :-1] += np.abs(np.diff(m, axis=1))
     out: np.ndarray = ndi.uniform_filter(g, w) / np.maximum(ndi.uniform_filter(m, w), 1e-9)
     return out
+
+
+def sample_size(h: np.ndarray, n: int) -> float:
+    """Metres on the ground per sample across the middle of an n x n mosaic mapped by homography `h`."""
+    edge = cv2.perspectiveTransform(np.array([[[0.0, n / 2], [n, n / 2]]]), h)[0]
+    return float(np.hypot(*(edge[1] - edge[0]))) / n
+
+
+def toward_sun(h: np.ndarray, n: int, azimuth_deg: float) -> tuple[float, float]:
+    """The direction toward the sun on the ground in an n x n mosaic mapped by `h` (x along, y down)."""
+    az = math.radians(azimuth_deg)
+    centre = cv2.perspectiveTransform(np.array([[[n / 2, n / 2]]]), h)[0][0]
+    a = cv2.perspectiveTransform(np.array([[centre, centre + 5.0 * np.array([math.cos(az), math.sin(az)])]]),
+                                 np.linalg.inv(h))[0]
+    return float(a[1][0] - a[0][0]), float(a[1][1] - a[0][1])
+
+
+def windows(n: int, gsd: float, step: int = 4) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """The 4 m windows of an n x n mosaic: their width in samples, the rows and columns of their
+    centres at `step`, and which of those lie inside the scan's circle with the whole window on it."""
+    w = max(2, round(4.0 / gsd))
+    gy, gx = np.mgrid[0:n:step, 0:n:step]
+    near = (np.hypot(gx - n / 2, gy - n / 2) <= n / 2) & (gy >= w // 2) & (gy < n - w // 2) \
+        & (gx >= w // 2) & (gx < n - w // 2)
+    return w, gy, gx, near
 
 
 def register(ob: dict, rad: np.ndarray, clear: np.ndarray, origin_ne_m: tuple[float, float],
@@ -67,8 +93,7 @@ def register(ob: dict, rad: np.ndarray, clear: np.ndarray, origin_ne_m: tuple[fl
     mi2 = cv2.remap(mi, xx - np.float32(dx), yy - np.float32(dy), cv2.INTER_LINEAR)
     mj2 = cv2.remap(mj, xx - np.float32(dx), yy - np.float32(dy), cv2.INTER_LINEAR)
     registered = cv2.remap(rad, mj2, mi2, cv2.INTER_LINEAR).astype(np.float64)
-    edge = cv2.perspectiveTransform(np.array([[[0.0, n / 2], [n, n / 2]]]), ob["H"])[0]
-    gsd = float(np.hypot(*(edge[1] - edge[0]))) / n
+    gsd = sample_size(ob["H"], n)
     return {"m": m, "ne": ne, "truth": truth, "registered": registered, "dx": float(dx), "dy": float(dy),
             "clear": cv2.remap(clear, mj2, mi2, cv2.INTER_NEAREST), "gsd": gsd}
 
@@ -97,11 +122,7 @@ def main(root: str, max_alt_m: float, save: str | None = None) -> None:
         if save is not None:
             registered_scans.append({"run": Path(ob["run"]).name, "alt": ob["alt"], "m": ob["m"].astype(np.float32),
                                      "clearance": cl.astype(np.float32), "gsd": gsd})
-        step = 4
-        gy, gx = np.mgrid[0:n:step, 0:n:step]
-        w = max(2, round(4.0 / gsd))
-        near = (np.hypot(gx - n / 2, gy - n / 2) <= n / 2) & (gy >= w // 2) & (gy < n - w // 2) \
-            & (gx >= w // 2) & (gx < n - w // 2)
+        w, gy, gx, near = windows(n, gsd)
         safe = cl[gy, gx] > 0.0
         if not near.any() or safe[near].mean() >= 0.5:
             continue

@@ -52,6 +52,7 @@ from avgs_fsw.core.spot import (
     best_spot,
     level_penalty,
     neighbourhood_max,
+    relative_texture,
     relief_heights,
     relief_score,
     shadow_clearance,
@@ -924,29 +925,29 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
     if win >= min(req.grid[0] * req.samples[0], across):
         return None  # the scan is no larger than one footprint
     sm = spot_map(scan.subframes, req, win)
-    score = sm.score
-    if params.spot_score == "shadow":
-        clearance = shadow_clearance(scan.subframes, width_m / across, params.shadow_threshold,
-                                     params.shadow_min_area_m2)
-        score = shadow_score(clearance, sm, params.shadow_cap_m, params.shadow_texture_weight)
-    elif params.spot_score == "relief":
-        toward_sun = _sun_in_mosaic(pose, req, ground_z, params)
-        if toward_sun is None:
-            return None
-        sample_m = width_m / across
-        heights = relief_heights(scan.subframes, sample_m, toward_sun, params.sun_elevation_deg,
-                                 params.relief_level_m, params.relief_highpass_m)
-        score = relief_score(heights, sm, max(1, int(round(params.relief_footprint_m / sample_m))))
-    if params.spot_level_weight > 0.0:
-        score = score + params.spot_level_weight * level_penalty(sm.level)
-    if params.spot_neighbourhood > 0:
-        score = neighbourhood_max(score, params.spot_neighbourhood)
+    sample_m = width_m / across
     ground = rays_to_ground(pose, sm.center_tan, ground_z)
     if judge is not None:
         # the ground's truth in place of the image: 1 - clearance / 3 m, then the texture orders the clear ones
         clear = np.minimum(np.nan_to_num(np.asarray(judge(ground), dtype=np.float64), nan=0.0), 3.0)
-        med = float(np.median(sm.score))
-        score = 1.0 - clear / 3.0 + 0.01 * (sm.score / med if med > 0.0 else 0.0)
+        score = 1.0 - clear / 3.0 + 0.01 * relative_texture(sm)
+    else:
+        score = sm.score
+        if params.spot_score == "shadow":
+            clearance = shadow_clearance(scan.subframes, sample_m, params.shadow_threshold,
+                                         params.shadow_min_area_m2)
+            score = shadow_score(clearance, sm, params.shadow_cap_m, params.shadow_texture_weight)
+        elif params.spot_score == "relief":
+            toward_sun = _sun_in_mosaic(pose, req, ground_z, params)
+            if toward_sun is None:
+                return None
+            heights = relief_heights(scan.subframes, sample_m, toward_sun, params.sun_elevation_deg,
+                                     params.relief_level_m, params.relief_highpass_m)
+            score = relief_score(heights, sm, max(1, int(round(params.relief_footprint_m / sample_m))))
+        if params.spot_level_weight > 0.0:
+            score = score + params.spot_level_weight * level_penalty(sm.level)
+        if params.spot_neighbourhood > 0:
+            score = neighbourhood_max(score, params.spot_neighbourhood)
     if params.divert_weight > 0.0:
         score = np.asarray(score * _divert_factor(ground, s, pred, width_m / req.grid[1], params))
     allowed = np.isfinite(ground[..., 0])

@@ -101,6 +101,26 @@ def spot_map(subframes: npt.ArrayLike, request: ScanRequest, window_samples: int
     return SpotMap(score, level / (win * win), centre, win, step)
 
 
+def at_window_centres(values: npt.ArrayLike, spots: SpotMap) -> npt.NDArray[np.float64]:
+    """A mosaic-sized map's values at the centre sample of each of `spots`' windows: (n, m)."""
+    v = np.asarray(values, dtype=np.float64)
+    n, m = spots.score.shape
+    half = spots.window_samples // 2
+    ii = np.minimum(np.arange(n) * spots.stride + half, v.shape[0] - 1)
+    jj = np.minimum(np.arange(m) * spots.stride + half, v.shape[1] - 1)
+    out: npt.NDArray[np.float64] = v[np.ix_(ii, jj)]
+    return out
+
+
+def relative_texture(spots: SpotMap) -> npt.NDArray[np.float64]:
+    """Each window's texture over the median window's (zeros if that median is not positive)."""
+    med = float(np.median(spots.score))
+    if not (math.isfinite(med) and med > 0.0):
+        return np.zeros_like(spots.score)
+    out: npt.NDArray[np.float64] = spots.score / med
+    return out
+
+
 def shadow_clearance(subframes: npt.ArrayLike, sample_m: float, threshold: float = 0.25,
                      min_area_m2: float = 0.1, local_m: float = 2.0) -> npt.NDArray[np.float64]:
     """Ground distance (m) from each mosaic sample to the nearest large shadow.
@@ -143,14 +163,8 @@ def shadow_score(clearance_m: npt.ArrayLike, spots: SpotMap, cap_m: float,
     c = np.asarray(clearance_m, dtype=np.float64)
     if not (math.isfinite(cap_m) and cap_m > 0.0):
         raise InputError(f"clearance cap {cap_m} m: need a positive, finite distance")
-    n, m = spots.score.shape
-    half = spots.window_samples // 2
-    ii = np.minimum(np.arange(n) * spots.stride + half, c.shape[0] - 1)
-    jj = np.minimum(np.arange(m) * spots.stride + half, c.shape[1] - 1)
-    at = c[np.ix_(ii, jj)]
-    med = float(np.median(spots.score))
-    tex = spots.score / med if math.isfinite(med) and med > 0.0 else np.zeros_like(spots.score)
-    out: npt.NDArray[np.float64] = 1.0 - np.minimum(at, cap_m) / cap_m + texture_weight * tex
+    at = at_window_centres(c, spots)
+    out: npt.NDArray[np.float64] = 1.0 - np.minimum(at, cap_m) / cap_m + texture_weight * relative_texture(spots)
     return out
 
 
@@ -222,14 +236,8 @@ def relief_score(heights_m: npt.ArrayLike, spots: SpotMap, footprint_samples: in
     if footprint_samples < 1:
         raise InputError(f"footprint of {footprint_samples} samples: need >= 1")
     top = ndimage.maximum_filter(z, size=int(footprint_samples), mode="nearest")
-    n, m = spots.score.shape
-    half = spots.window_samples // 2
-    ii = np.minimum(np.arange(n) * spots.stride + half, z.shape[0] - 1)
-    jj = np.minimum(np.arange(m) * spots.stride + half, z.shape[1] - 1)
-    at = np.maximum(top[np.ix_(ii, jj)], 0.0)
-    med = float(np.median(spots.score))
-    tex = spots.score / med if math.isfinite(med) and med > 0.0 else np.zeros_like(spots.score)
-    out: npt.NDArray[np.float64] = at + 0.02 + texture_weight * tex
+    at = np.maximum(at_window_centres(top, spots), 0.0)
+    out: npt.NDArray[np.float64] = at + 0.02 + texture_weight * relative_texture(spots)
     return out
 
 
