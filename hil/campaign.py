@@ -240,7 +240,10 @@ def load_spec_scenario(spec: CampaignSpec) -> Any:
 def fsw_config(spec: CampaignSpec, mode: str, scenario_guidance: Mapping[str, Any], cycle_s: float,
                mask: Path | None) -> dict[str, Any]:
     """The flight software's configuration tables for one run of `mode`."""
-    guidance = {**dict(scenario_guidance), **CAMPAIGN_MODES[mode], **dict(spec.guidance.get(mode, {}))}
+    from avgs_fsw.params import merge_mappings
+
+    # tables (such as [guidance.lab]) merge key by key: one key given for a mode keeps the scenario's others
+    guidance = merge_mappings(merge_mappings(scenario_guidance, CAMPAIGN_MODES[mode]), spec.guidance.get(mode, {}))
     config: dict[str, Any] = {"guidance": guidance, "executive": {**CAMPAIGN_EXECUTIVE, "cycle_s": cycle_s}}
     if mode in ORACLE_MODES:
         if mask is None:

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from avgs_fsw.app import load_config
+from avgs_fsw.params import merge_mappings
 from hil.errors import HilError, UsageError
 from hil.procs import Child, Supervisor, free_port, python_command
 from sim_bridge.scenario import Scenario, load_scenario
@@ -97,7 +98,7 @@ def guidance_for_mode(scenario: Scenario, mode: str, explicit: Iterable[str] = (
     if mode not in MODES:
         raise UsageError(f"--mode {mode!r}: unknown (known: {', '.join(MODES)})")
     table = scenario_guidance(scenario)
-    out = {**table, **MODES[mode]}
+    out = merge_mappings(table, MODES[mode])
     out.update({k: table[k] for k in explicit if k in table})
     return out
 

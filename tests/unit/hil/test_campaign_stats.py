@@ -180,6 +180,22 @@ def test_rows_are_committed_one_by_one(tmp_path: Path) -> None:
     db.close()
 
 
+def test_a_mode_setting_inside_a_table_keeps_the_scenarios_other_keys() -> None:
+    from avgs_fsw.core.guidance import GuidanceParams
+    from avgs_fsw.params import from_mapping
+    from hil.sil import guidance_for_mode, scenario_guidance
+    from sim_bridge.scenario import load_scenario
+
+    sc = load_scenario("paper-lab")  # its [guidance.lab]: the lab rating calibrated for its camera
+    lab = from_mapping(GuidanceParams, guidance_for_mode(sc, "guided-lab")).lab
+    assert (lab.a, lab.b, lab.d) == (0.0, 0.0051, 0.00805)
+    spec = CampaignSpec("paper-lab", runs=1, guidance=_parse_guidance(["guided-lab.lab.a=1.0"]))
+    g = fsw_config(spec, "guided-lab", scenario_guidance(sc), 1.0, None)["guidance"]
+    got = from_mapping(GuidanceParams, g).lab
+    assert (got.a, got.b, got.d) == (1.0, 0.0051, 0.00805)  # a replaced, b and d kept
+    assert g["fom"] == "lab" and sc.guidance["lab"]["a"] == 0.0  # the scenario itself is not changed
+
+
 def test_sil_set_guidance_wins_over_the_mode() -> None:
     from hil.sil import guidance_for_mode
     from sim_bridge.scenario import load_scenario
