@@ -82,7 +82,8 @@ def _fom_ranking(scenario: str, alts: tuple[float, ...], half_width_m: float):  
 
     For `repeats` random scan centres over the central square of the surface
     (surface seed 1), a 3 x 3 scan of 100 x 100 samples at each altitude,
-    rendered with the scenario's camera: the true safe fraction (hazard map)
+    rendered with the scenario's camera (and the lab rating with the scenario's
+    calibrated constants): the true safe fraction (hazard map)
     of the subframe each figure of merit's lowest score picks, beside the best
     and the mean subframe. One sample per metric: the mean over the scans.
     """
@@ -100,6 +101,7 @@ def _fom_ranking(scenario: str, alts: tuple[float, ...], half_width_m: float):  
         from avgs_fsw.core.labrating import LabRatingParams, lab_ratings
         from avgs_fsw.core.rotation import NADIR_NORTH_UP_Q
         from avgs_fsw.core.texture import gradient_contrast
+        from avgs_fsw.params import from_mapping
         from sim_bridge.app import build_scene
         from sim_bridge.camera.render import take_scan
         from sim_bridge.scenario import load_scenario
@@ -111,7 +113,9 @@ def _fom_ranking(scenario: str, alts: tuple[float, ...], half_width_m: float):  
         unsafe = np.asarray(cached_unsafe(surf, sc.surface_preset, sc.surface_params, 1, sc.hazard))
         rng = np.random.default_rng(5)
         half = half_width_tan_for(20.0)
-        foms = {"digital": digital_foms, "lab": lambda v: lab_ratings(v, LabRatingParams()),
+        # the lab rating with the scenario's calibrated constants ([guidance.lab]), as its runs fly it
+        lab_params = from_mapping(LabRatingParams, sc.guidance.get("lab", {}), where="[guidance.lab]")
+        foms = {"digital": digital_foms, "lab": lambda v: lab_ratings(v, lab_params),
                 "gradient": gradient_contrast}
 
         def safe_fraction(corners: Any) -> float:
