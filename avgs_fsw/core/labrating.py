@@ -200,7 +200,8 @@ def lab_channels(subframes: npt.ArrayLike, params: LabRatingParams | None = None
     return avg.reshape((*lead, 3))
 
 
-def _combine(ch: npt.NDArray[np.float64], p: LabRatingParams) -> npt.NDArray[np.float64]:
+def combine_channels(ch: npt.NDArray[np.float64], p: LabRatingParams) -> npt.NDArray[np.float64]:
+    """Ratings from the channels of `lab_channels` (..., 3) -> (...); +inf where too dark to judge."""
     vl, vm, vh = ch[..., 0], ch[..., 1], ch[..., 2]
     den_m = vl - p.c
     den_h = vl - p.e
@@ -217,7 +218,7 @@ def lab_rating(subframe: npt.ArrayLike, params: LabRatingParams | None = None) -
     if values.ndim != 2:
         raise InputError(f"subframe of shape {values.shape}: need lines x elements")
     p = params or LabRatingParams()
-    return float(_combine(lab_channels(values, p), p))
+    return float(combine_channels(lab_channels(values, p), p))
 
 
 def lab_ratings(subframes: npt.ArrayLike, params: LabRatingParams | None = None) -> npt.NDArray[np.float64]:
@@ -226,4 +227,4 @@ def lab_ratings(subframes: npt.ArrayLike, params: LabRatingParams | None = None)
     if values.ndim != 4:
         raise InputError(f"subframes of shape {values.shape}: need rows x cols x lines x elements")
     p = params or LabRatingParams()
-    return _combine(lab_channels(values, p), p)
+    return combine_channels(lab_channels(values, p), p)
