@@ -336,6 +336,53 @@ code,pre{background:#f6f6f6;padding:1px 4px;font-size:12px} pre{padding:8px;over
 """
 
 
+def mode_settings(spec: CampaignSpec | None, modes: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """The [guidance] table each mode's flight software gets (scenario, mode, command line), flattened.
+
+    Read from the scenario as it is now; {} for every mode when the campaign's scenario cannot be read.
+    """
+    from hil.campaign import fsw_config, load_spec_scenario
+    from hil.sil import scenario_guidance
+
+    if spec is None:
+        return {}
+    try:
+        guidance = scenario_guidance(load_spec_scenario(spec))
+    except Exception as exc:  # a report of old rows must not fail on a scenario since changed or gone
+        log.warning("report: settings per mode left out (%s)", exc)
+        return {}
+
+    def flat(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in table.items():
+            if isinstance(v, Mapping):
+                out.update(flat(v, f"{prefix}{k}."))
+            else:
+                out[f"{prefix}{k}"] = v
+        return out
+
+    out = {}
+    for m in modes:
+        try:
+            out[m] = flat(fsw_config(spec, m, guidance, 1.0, Path("hazard"))["guidance"])
+        except Exception as exc:  # a mode since renamed: say so rather than fail
+            log.warning("report: settings of mode %s left out (%s)", m, exc)
+    return out
+
+
+def settings_html(settings: Mapping[str, Mapping[str, Any]]) -> str:
+    """One line per mode: its guidance settings, key = value."""
+    if not settings:
+        return ""
+    rows = "".join(f"<tr><td>{html.escape(m)}</td><td class=small>"
+                   + html.escape(", ".join(f"{k} = {v}" for k, v in sorted(t.items()))) + "</td></tr>"
+                   for m, t in settings.items())
+    return ("<h2>Settings per mode</h2><p class=small>The [guidance] table each mode's flight software "
+            "gets: the scenario's (with the lab rating's calibrated constants, <code>lab.*</code>, and the "
+            "sun from the ephemeris), the mode's, the command line's; as the scenario reads now.</p>"
+            f"<table><tr><th>mode</th><th>settings</th></tr>{rows}</table>")
+
+
 def write_report(campaign_dir: Path) -> Path:
     """Figures and report.html for the campaign in `campaign_dir` (also refreshes summary.json)."""
     campaign_dir = Path(campaign_dir)
@@ -388,12 +435,13 @@ written {time.strftime('%Y-%m-%d %H:%M')}</div>
 start, same noise). "In first FOV": the touchdown lies inside the ground square the first decision's scan covered.
 The paper's figure: diverting anywhere in the first field of view cost at most 3.4 lb (1.54 kg) above 126.5 lb.</p>
 <h2>Throughput</h2><p>{thr}</p>
+{settings_html(mode_settings(spec, list(summary["modes"])))}
 <h2>How this was made</h2>
 <pre>{html.escape(command or 'avgs campaign ... (see campaign.json)')}
 avgs report {html.escape(str(campaign_dir))}</pre>
 <p class=small>Every run is a lockstep software-in-the-loop landing: the simulator and the flight software as two
 processes (MAVLink over UDP, scans over Zenoh). Verdict: the touchdown judge (slope, obstacle under the Viking
-footprint, speeds). Modes: unguided (observe only); guided-lab (lab rating, minimum rule); guided-digital (digital
+footprint, speeds). Modes: unguided (observe only); guided-lab (lab rating with the scenario's constants, minimum rule); guided-digital (digital
 figure of merit, row-and-column rule); oracle (knows the true hazard map, takes the nearest well-clear safe site
 reachable from the PIP at activation: the upper bound); guided (this project's guidance); guided-truth-low, when
 flown (guided with the true clearance of each footprint window below 200 m: a study's bound). Data: campaign.sqlite

@@ -127,6 +127,8 @@ def test_campaign_pairs_modes_and_reports(tiny: Path, tmp_path: Path) -> None:
     assert summary["oracle"]["rate"] == 1.0 and summary["oracle"]["extra_propellant_kg_max"] is not None
     page = (tmp_path / "c" / "report.html").read_text()
     assert page.count("data:image/png;base64,") >= 4 and "Wilson" in page and "oracle" in page
+    # what each mode's flight software was set to, for the reader of the report
+    assert "Settings per mode" in page and "rule = row-column" in page and "steer = False" in page
     for png in ("rates.png", "sites.png", "propellant.png", "divert.png"):
         assert (tmp_path / "c" / png).stat().st_size > 5000
     # nothing more to do: the same campaign again flies no run and keeps the rows
