@@ -70,8 +70,9 @@ class LabCalibration:
         return out
 
     def to_toml(self) -> str:
+        alts = "" if self.altitudes_m == ALTITUDES_M else "".join(f" --altitude {h:g}" for h in self.altitudes_m)
         lines = [f"# avgs calibrate --scenario {self.scenario} --surface-seed {self.surface_seed} "
-                 f"--points {self.points}", "[guidance.lab]"]
+                 f"--points {self.points}{alts}", "[guidance.lab]"]
         lines += [f"{k} = {v!r}" for k, v in self.guidance_table().items()]
         return "\n".join(lines) + "\n"
 
