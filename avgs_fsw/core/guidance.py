@@ -44,7 +44,12 @@ from avgs_fsw.core.geometry import (
     ray_to_ground,
     rays_to_ground,
 )
-from avgs_fsw.core.impact import ImpactPrediction, bias_free_velocity, predict_impact
+from avgs_fsw.core.impact import (
+    REST_SPEED_MPS,
+    ImpactPrediction,
+    bias_free_velocity,
+    predict_impact,
+)
 from avgs_fsw.core.labrating import LabRatingParams, lab_ratings
 from avgs_fsw.core.rotation import NADIR_NORTH_UP_Q, Quat, matrix_to_quat, quat_multiply
 from avgs_fsw.core.scan import SCAN_FORMAT_VERSION, Scan, ScanRequest
@@ -1293,17 +1298,46 @@ def estimate_bias(bias_ne_mps: tuple[float, float], command_ne_mps: tuple[float,
     return (bn, be)
 
 
-def _track_bias(s: GuidanceState, now_us: int, alt_m: float, params: GuidanceParams) -> GuidanceState:
-    """Move the applied-bias estimate on to `now_us` under the command in force since the last cycle."""
+def extra_thrust_accel_mps2(vel_ned_mps: tuple[float, float, float] | None, bias_ne_mps: tuple[float, float],
+                            bias_accel_ne_mps2: tuple[float, float], alt_m: float, params: GuidanceParams) -> float:
+    """How much more thrust acceleration the vehicle needs while its bias changes at `bias_accel_ne_mps2`.
+
+    The gravity turn is flown on the velocity less the bias, u = v - b, with the
+    thrust a_T opposite u; the bias acceleration a_b adds to it, so the engines
+    deliver |a_b - a_T u/|u|| = sqrt(a_T^2 - 2 a_T (u/|u|).a_b + a_b^2) instead of
+    a_T. Braking the motion (a_b against u) costs to first order, speeding it up
+    saves as much; across a bias plan the two cancel only where the flight path
+    keeps its angle, and it steepens on the way down. a_T is the contour's throttle
+    law at the present state (`nominal_thrust_accel_mps2` when the velocity is not
+    known or too slow to have a direction); without a velocity the direction term
+    is left out.
+    """
+    abn, abe = bias_accel_ne_mps2
+    a_b2 = abn * abn + abe * abe
+    a_t = params.nominal_thrust_accel_mps2
+    dot = 0.0
+    if vel_ned_mps is not None:
+        un, ue, ud = vel_ned_mps[0] - bias_ne_mps[0], vel_ned_mps[1] - bias_ne_mps[1], vel_ned_mps[2]
+        speed = math.sqrt(un * un + ue * ue + ud * ud)
+        if speed > REST_SPEED_MPS and alt_m > params.contour.const_velocity_alt_m:
+            psi = math.acos(max(-1.0, min(1.0, ud / speed)))
+            a_t = params.contour.thrust_accel_mps2(speed, psi, alt_m, accel_min_mps2=0.0)
+            dot = (un * abn + ue * abe) / speed
+    return math.sqrt(max(a_t * a_t - 2.0 * a_t * dot + a_b2, 0.0)) - a_t
+
+
+def _track_bias(s: GuidanceState, now_us: int, alt_m: float, params: GuidanceParams,
+                vel_ned_mps: tuple[float, float, float] | None = None) -> GuidanceState:
+    """Move the applied-bias estimate on to `now_us` under the command in force since the last cycle,
+    and the estimate of the steering's extra delta-v with it (`extra_thrust_accel_mps2`)."""
     if s.bias_est_t_us is None or now_us <= s.bias_est_t_us:
         return replace(s, bias_est_t_us=now_us if s.bias_est_t_us is None else s.bias_est_t_us)
     dt = (now_us - s.bias_est_t_us) / _US
     cmd = s.bias_cmd_ne_mps if params.steer else None
     est = estimate_bias(s.bias_est_ne_mps, cmd, dt, alt_m, params)
-    # the lateral acceleration that changed the bias adds to the thrust: sqrt(a_T^2 + a_b^2) - a_T
-    a_t = params.nominal_thrust_accel_mps2
-    a_b = math.hypot(est[0] - s.bias_est_ne_mps[0], est[1] - s.bias_est_ne_mps[1]) / dt
-    spent = s.extra_dv_mps + dt * (math.hypot(a_t, a_b) - a_t)
+    a_b = ((est[0] - s.bias_est_ne_mps[0]) / dt, (est[1] - s.bias_est_ne_mps[1]) / dt)
+    mid = (0.5 * (est[0] + s.bias_est_ne_mps[0]), 0.5 * (est[1] + s.bias_est_ne_mps[1]))
+    spent = s.extra_dv_mps + dt * extra_thrust_accel_mps2(vel_ned_mps, mid, a_b, alt_m, params)
     return replace(s, bias_est_ne_mps=est, bias_est_t_us=now_us, extra_dv_mps=spent)
 
 
@@ -1349,7 +1383,7 @@ def step(state: GuidanceState, inputs: GuidanceInputs,
     if stale is None and vehicle is not None:
         s = replace(s, last_state_t_us=vehicle.t_us)
         alt = altitude_m(vehicle)
-        s = _track_bias(s, inputs.now_us, alt, params)
+        s = _track_bias(s, inputs.now_us, alt, params, vehicle.vel_ned_mps)
         if vehicle.landed or (params.landed_alt_m is not None and alt <= params.landed_alt_m):
             s = _to_mode(s, Mode.LANDED, cyc, "touchdown")
             s = replace(s, outstanding=None, outstanding_t_us=None, plan=None, plan_start_us=None,

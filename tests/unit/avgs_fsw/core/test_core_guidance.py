@@ -726,6 +726,36 @@ def test_the_steering_delta_v_estimate_grows_only_while_the_bias_changes() -> No
     assert s3.extra_dv_mps > spent + 0.05
 
 
+def test_braking_the_motion_costs_thrust_and_speeding_it_up_saves_it() -> None:
+    """The extra thrust of a bias acceleration depends on its direction against the flight (first order)."""
+    from avgs_fsw.core.guidance import extra_thrust_accel_mps2
+
+    params = GuidanceParams()
+    v_ref = params.contour.reference_speed_mps(800.0)
+    vh, vd = v_ref * math.sin(math.radians(15.0)), v_ref * math.cos(math.radians(15.0))
+    vel = (vh, 0.0, vd)  # on the contour 800 m up, moving north 15 deg from the vertical
+    against = extra_thrust_accel_mps2(vel, (0.0, 0.0), (-1.5, 0.0), 800.0, params)
+    along = extra_thrust_accel_mps2(vel, (0.0, 0.0), (1.5, 0.0), 800.0, params)
+    across = extra_thrust_accel_mps2(vel, (0.0, 0.0), (0.0, 1.5), 800.0, params)
+    assert against > across > along
+    # the contour's throttle law there (near Mars gravity at the top of the descent, not the nominal 7 m/s^2)
+    a_t = params.contour.thrust_accel_mps2(v_ref, math.radians(15.0), 800.0)
+    assert 2.0 < a_t < 6.0
+    x = 1.5 * math.sin(math.radians(15.0))  # the bias acceleration along the flight path
+    assert against == pytest.approx(math.sqrt(a_t**2 + 2 * a_t * x + 1.5**2) - a_t, rel=1e-9)
+    assert along == pytest.approx(math.sqrt(a_t**2 - 2 * a_t * x + 1.5**2) - a_t, rel=1e-9)
+    assert across == pytest.approx(math.hypot(a_t, 1.5) - a_t, rel=1e-9)  # only the second-order term
+    # speeding the motion up with a small bias acceleration needs less thrust than the gravity turn alone
+    assert extra_thrust_accel_mps2(vel, (0.0, 0.0), (0.3, 0.0), 800.0, params) < 0.0
+    # the bias is taken out of the velocity: a vehicle moving north only by its bias flies straight down
+    assert extra_thrust_accel_mps2((vh, 0.0, vd), (vh, 0.0), (-1.5, 0.0), 800.0, params) == \
+        pytest.approx(extra_thrust_accel_mps2((0.0, 0.0, vd), (0.0, 0.0), (-1.5, 0.0), 800.0, params))
+    # no velocity known: the nominal thrust, no direction term
+    nominal = params.nominal_thrust_accel_mps2
+    assert extra_thrust_accel_mps2(None, (0.0, 0.0), (-1.5, 0.0), 800.0, params) == \
+        pytest.approx(math.hypot(nominal, 1.5) - nominal)
+
+
 def test_divert_weight_prefers_the_nearer_of_two_equal_sites() -> None:
     """A corner a little smoother than an edge wins without a weight; with one, the nearer edge does."""
     picks = {}
