@@ -39,6 +39,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from avgs_fsw.params import merge_mappings
 from hil import campaign_db
 from hil.errors import HilError, UsageError
 from hil.procs import free_port, python_command, remove_segments, zenoh_shm_segments
@@ -240,8 +241,6 @@ def load_spec_scenario(spec: CampaignSpec) -> Any:
 def fsw_config(spec: CampaignSpec, mode: str, scenario_guidance: Mapping[str, Any], cycle_s: float,
                mask: Path | None) -> dict[str, Any]:
     """The flight software's configuration tables for one run of `mode`."""
-    from avgs_fsw.params import merge_mappings
-
     # tables (such as [guidance.lab]) merge key by key: one key given for a mode keeps the scenario's others
     guidance = merge_mappings(merge_mappings(scenario_guidance, CAMPAIGN_MODES[mode]), spec.guidance.get(mode, {}))
     config: dict[str, Any] = {"guidance": guidance, "executive": {**CAMPAIGN_EXECUTIVE, "cycle_s": cycle_s}}

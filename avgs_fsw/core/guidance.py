@@ -1321,7 +1321,7 @@ def extra_thrust_accel_mps2(vel_ned_mps: tuple[float, float, float] | None, bias
         speed = math.sqrt(un * un + ue * ue + ud * ud)
         if speed > REST_SPEED_MPS and alt_m > params.contour.const_velocity_alt_m:
             psi = math.acos(max(-1.0, min(1.0, ud / speed)))
-            a_t = params.contour.thrust_accel_mps2(speed, psi, alt_m, accel_min_mps2=0.0)
+            a_t = params.contour.thrust_accel_mps2(speed, psi, alt_m)
             dot = (un * abn + ue * abe) / speed
     return math.sqrt(max(a_t * a_t - 2.0 * a_t * dot + a_b2, 0.0)) - a_t
 
