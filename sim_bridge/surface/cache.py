@@ -5,6 +5,13 @@ format number bumped whenever generation changes); its radiance also by the
 sun. Entries live under `$AVGS_CACHE_DIR` (default `~/.cache/avgs`), are
 written to a temporary name and renamed, so a crash never leaves half an
 entry, and are loaded memory-mapped. `AVGS_CACHE_DIR=off` turns the cache off.
+
+The cache is bounded: it holds at most `$AVGS_CACHE_MAX_GB` (default 10) and
+never writes the disk below `$AVGS_CACHE_MIN_FREE_GB` free (default 2). To
+make room for a new entry the least recently used ones are removed (a
+campaign with a surface per run would otherwise keep a 112 MB entry per
+run); an entry that still does not fit is not cached, and the surface is
+used all the same.
 """
 
 from __future__ import annotations
@@ -14,6 +21,7 @@ import hashlib
 import json
 import logging
 import os
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -22,6 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from avgs_fsw.params import to_mapping
+from sim_bridge.errors import SurfaceError
 from sim_bridge.surface.model import Surface
 from sim_bridge.surface.presets import build_from_params
 from sim_bridge.surface.shading import Sun, shade
@@ -40,13 +49,87 @@ def cache_dir() -> Path | None:
     return Path(env) if env else Path.home() / ".cache" / "avgs"
 
 
+DEFAULT_MAX_GB = 10.0
+DEFAULT_MIN_FREE_GB = 2.0
+_GB = 1e9
+
+
+def _gb_setting(name: str, default: float) -> float:
+    raw = os.environ.get(name)
+    if raw is None or not raw.strip():
+        return default
+    try:
+        value = float(raw)
+    except ValueError:
+        raise SurfaceError(f"{name}={raw!r}: not a number of gigabytes") from None
+    if not value >= 0.0:
+        raise SurfaceError(f"{name}={raw!r}: must be zero or more gigabytes")
+    return value
+
+
+def cache_limits() -> tuple[int, int]:
+    """(largest size of the cache, least free space to leave on its disk), in bytes."""
+    return (int(_gb_setting("AVGS_CACHE_MAX_GB", DEFAULT_MAX_GB) * _GB),
+            int(_gb_setting("AVGS_CACHE_MIN_FREE_GB", DEFAULT_MIN_FREE_GB) * _GB))
+
+
+def _entry_size(d: Path) -> int:
+    total = 0
+    with contextlib.suppress(OSError):
+        for f in d.iterdir():
+            with contextlib.suppress(OSError):
+                total += f.stat().st_size
+    return total
+
+
+def _last_used(d: Path) -> float:
+    for p in (d / "surface.json", d):
+        with contextlib.suppress(OSError):
+            return p.stat().st_mtime
+    return 0.0
+
+
+def _mark_used(d: Path) -> None:
+    with contextlib.suppress(OSError):
+        os.utime(d / "surface.json")
+
+
+def _make_room(entry: Path, nbytes: int) -> bool:
+    """Remove least recently used entries (never `entry`) until `nbytes` more fit; False if they cannot."""
+    max_bytes, min_free = cache_limits()
+    surfaces = entry.parent
+    try:
+        others = [d for d in surfaces.iterdir() if d.is_dir() and d.name != entry.name]
+        free = shutil.disk_usage(surfaces).free
+    except OSError:
+        return False
+    sizes = {d: _entry_size(d) for d in others}
+    used = sum(sizes.values()) + _entry_size(entry)
+    for d in sorted(others, key=_last_used):
+        if used + nbytes <= max_bytes and free - nbytes >= min_free:
+            break
+        shutil.rmtree(d, ignore_errors=True)
+        log.info("surface cache: removed %s (least recently used) to make room", d)
+        used -= sizes[d]
+        free += sizes[d]
+    if used + nbytes <= max_bytes and free - nbytes >= min_free:
+        return True
+    log.warning("surface cache at %s: no room for %.0f MB within AVGS_CACHE_MAX_GB=%.3g and "
+                "AVGS_CACHE_MIN_FREE_GB=%.3g: not cached", surfaces, nbytes / 1e6, max_bytes / _GB,
+                min_free / _GB)
+    return False
+
+
 def surface_key(preset: str, params: Any, seed: int) -> str:
     blob = json.dumps({"format": FORMAT, "preset": preset, "params": to_mapping(params), "seed": int(seed)},
                       sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
-def _save_npy(path: Path, arr: npt.NDArray[Any]) -> None:
+def _save_npy(path: Path, arr: npt.NDArray[Any]) -> bool:
+    """Write `arr` to `path` atomically once the cache has room for it; False if it has none."""
+    if not _make_room(path.parent, int(arr.nbytes) + 4096):
+        return False
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
@@ -56,6 +139,7 @@ def _save_npy(path: Path, arr: npt.NDArray[Any]) -> None:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+    return True
 
 
 def cached_surface(preset: str, params: Any, seed: int) -> Surface:
@@ -70,6 +154,7 @@ def cached_surface(preset: str, params: Any, seed: int) -> Surface:
             meta = json.loads(meta_path.read_text())
             heights = np.load(d / "heights.npy", mmap_mode="r")
             albedo = np.load(d / "albedo.npy", mmap_mode="r")
+            _mark_used(d)
             return Surface(heights, albedo, float(meta["spacing_m"]), tuple(meta["origin_ne_m"]),
                            meta["feature_counts"], meta["meta"])
         except (OSError, ValueError, KeyError) as exc:
@@ -77,8 +162,10 @@ def cached_surface(preset: str, params: Any, seed: int) -> Surface:
     surface = build_from_params(preset, params, seed)
     try:
         d.mkdir(parents=True, exist_ok=True)
-        _save_npy(d / "heights.npy", np.asarray(surface.heights_m, dtype=np.float32))
-        _save_npy(d / "albedo.npy", np.asarray(surface.albedo, dtype=np.float32))
+        if not (_save_npy(d / "heights.npy", np.asarray(surface.heights_m, dtype=np.float32))
+                and _save_npy(d / "albedo.npy", np.asarray(surface.albedo, dtype=np.float32))):
+            shutil.rmtree(d, ignore_errors=True)
+            return surface
         meta = {"preset": preset, "seed": int(seed), "spacing_m": surface.spacing_m,
                 "origin_ne_m": list(surface.origin_ne_m), "feature_counts": dict(surface.feature_counts),
                 "meta": json.loads(json.dumps(dict(surface.meta), default=str))}
