@@ -251,6 +251,12 @@ class GuidanceParams:
                                          doc="the survey's window is taken only if its score is at most this "
                                              "fraction of the median window's (a distinctly smoother area in "
                                              "view); else the first site is a subframe centre; 0: always taken")
+    survey_search_scans: int = param(0, unit="scan", min=0, max=8,
+                                     doc="when the survey finds no distinct window in the first scan, scan up "
+                                         "to this many fields of the same ground size around it (ahead, the "
+                                         "sides, behind, then the corners), one a cycle, and take the first "
+                                         "distinct window found; none: back to the view at the PIP and its "
+                                         "subframes (0: no search)")
     survey_max_level: float = param(0.0, unit="1", min=0.0, max=100.0,
                                     doc="in the survey, no window brighter than this many times the median "
                                         "window counts (a slope facing a low sun is bright); 0: no limit")
@@ -384,6 +390,12 @@ class GuidanceState:
     gimbal_yaw_deg: float | None = None
     site_bound_ne_m: tuple[float, float, float, float] | None = None
     """(north min, north max, east min, east max) sites must lie in (site_bound first-scan)."""
+    search_step: int = 0
+    """Scans of the survey's search taken (survey_search_scans); past the last: the search is over."""
+    search_origin_ne_m: tuple[float, float] | None = None
+    """The ground centre of the first scan, which the search's fields lie around ..."""
+    search_axes: tuple[float, float, float, float] | None = None
+    """... as the first scan's width along the flight direction and across it (north, east of each)."""
     fallback_reason: str | None = None
     cycles: int = 0
     decisions: int = 0
@@ -1116,13 +1128,19 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
                 decisions=s.decisions + 1)
     cand = (float(centres[idx][0]), float(centres[idx][1]))
     kept_idx = current if current is not None else (params.grid[0] // 2, params.grid[1] // 2)
-    survey = params.survey_window_fraction > 0.0 and s.site_ne_m is None
+    survey = (params.survey_window_fraction > 0.0 and s.site_ne_m is None
+              and s.search_step <= params.survey_search_scans)
     spot = (params.spot_alt_m > 0.0 and altitude_m(vehicle) <= params.spot_alt_m and s.site_ne_m is not None
             and not holding)
     if survey or spot:
         if survey:
             got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, params.survey_window_fraction,
                                params.survey_distinct_ratio, params.survey_max_level)
+            if got is None and params.survey_search_scans > 0:
+                return _search_on(s, cyc, scan, vehicle, pose_now, pose_exp, ground_z, pred, params)
+            if got is not None and s.search_step > 0 and params.site_bound == "first-scan":
+                # found by the search: the site's ground is that scan's, not the first one's
+                s = replace(s, site_bound_ne_m=_scan_bounds(pose_exp, scan.request, ground_z) or s.site_bound_ne_m)
         else:
             got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, params.spot_window_fraction, judge=judge)
         if got is not None:
@@ -1177,6 +1195,58 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
         return _to_mode(s, Mode.TRACK, cyc, "site chosen")
     s = _place_request(s, cyc, vehicle, pose_now, ground_z, pred.impact_ne_m, None, False, params)
     return _to_mode(s, Mode.ACQUIRE, cyc, "no site yet")
+
+
+#: The search's fields around the first scan, in its widths along the flight direction and across it.
+SEARCH_OFFSETS: tuple[tuple[int, int], ...] = ((1, 0), (0, -1), (0, 1), (-1, 0), (1, -1), (1, 1), (-1, -1), (-1, 1))
+
+
+def _search_axes(pose: CameraPose, request: ScanRequest, ground_z: float, vehicle: VehicleState
+                 ) -> tuple[tuple[float, float], tuple[float, float, float, float]] | None:
+    """The scan's ground centre and its width along the flight direction and across it (as north, east)."""
+    corners = footprints(pose, request, ground_z).reshape(-1, 2)
+    centre = ray_to_ground(pose, request.center_tan[0], request.center_tan[1], ground_z)
+    if centre is None or not np.all(np.isfinite(corners)):
+        return None
+    vn, ve = vehicle.vel_ned_mps[0], vehicle.vel_ned_mps[1]
+    speed = math.hypot(vn, ve)
+    ahead = (vn / speed, ve / speed) if speed > 0.1 else (1.0, 0.0)
+    right = (-ahead[1], ahead[0])
+    along = corners @ np.array(ahead)
+    across = corners @ np.array(right)
+    wa, wr = float(along.max() - along.min()), float(across.max() - across.min())
+    return centre, (ahead[0] * wa, ahead[1] * wa, right[0] * wr, right[1] * wr)
+
+
+def _search_on(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, pose_now: CameraPose,
+               pose_exp: CameraPose, ground_z: float, pred: ImpactPrediction,
+               params: GuidanceParams) -> GuidanceState:
+    """No distinct smooth area in this scan: place the next scan of the survey's search, or end the search.
+
+    The fields lie one scan width from the first scan's ground centre, ahead first; after the
+    last one (or if the first scan's ground cannot be mapped), the next scan is at the PIP again
+    and its subframes choose the first site, as without the search. No site is steered to meanwhile.
+    """
+    if s.search_step == 0:
+        axes = _search_axes(pose_exp, scan.request, ground_z, vehicle)
+        if axes is not None:
+            s = replace(s, search_origin_ne_m=axes[0], search_axes=axes[1])
+    step = s.search_step + 1
+    s = replace(s, search_step=step)
+    if step <= params.survey_search_scans and s.search_origin_ne_m is not None and s.search_axes is not None:
+        a, r = SEARCH_OFFSETS[step - 1]
+        an, ae, rn, re = s.search_axes
+        target = (s.search_origin_ne_m[0] + a * an + r * rn, s.search_origin_ne_m[1] + a * ae + r * re)
+        cyc.event("search", f"no distinct smooth area in view: search scan {step} of "
+                            f"{params.survey_search_scans} at N {target[0]:.0f} E {target[1]:.0f}",
+                  step=step, target_n_m=target[0], target_e_m=target[1])
+    else:
+        s = replace(s, search_step=params.survey_search_scans + 1)
+        target = pred.impact_ne_m
+        cyc.event("search", "search over, no distinct smooth area found: back to the view at the PIP",
+                  step=step)
+    s = _place_request(s, cyc, vehicle, pose_now, ground_z, target, None, False, params)
+    return _to_mode(s, Mode.ACQUIRE, cyc, "searching for a smooth area")
 
 
 def _designated(s: GuidanceState, cyc: _Cycle, site: tuple[float, float], alt: float,
