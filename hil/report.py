@@ -191,9 +191,14 @@ def sites_figure(rows: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], 
         ax.legend(loc="upper right", fontsize=7, framealpha=0.7)
     for k in range(len(modes), nrows * cols):
         axes[k // cols][k % cols].axis("off")
-    fig.suptitle("Touchdown points over the shaded surface (red tint: unsafe ground for the footprint"
-                 + ("; yellow dashes: the map's edge, past which the world is its mirror image)" if edge else ")"),
-                 fontsize=10)
+    if bg is None and not isinstance(summary["campaign"].get("surface_seed"), int):
+        title = "Touchdown points (a surface per run: no one surface to draw them over)"
+    elif bg is None:
+        title = "Touchdown points (the surface could not be drawn)"
+    else:
+        title = ("Touchdown points over the shaded surface (red tint: unsafe ground for the footprint"
+                 + ("; yellow dashes: the map's edge, past which the world is its mirror image)" if edge else ")"))
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
