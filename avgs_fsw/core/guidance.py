@@ -252,11 +252,12 @@ class GuidanceParams:
                                              "fraction of the median window's (a distinctly smoother area in "
                                              "view); else the first site is a subframe centre; 0: always taken")
     survey_search_scans: int = param(0, unit="scan", min=0, max=8,
-                                     doc="when the survey finds no distinct window in the first scan, scan up "
-                                         "to this many fields of the same ground size around it (ahead, the "
-                                         "sides, behind, then the corners), one a cycle, and take the first "
-                                         "distinct window found; none: back to the view at the PIP and its "
-                                         "subframes (0: no search)")
+                                     doc="when the survey finds no distinct window in the first scan, the "
+                                         "first site is a subframe centre as without it, and the next scans "
+                                         "look at up to this many fields of the first scan's ground size around "
+                                         "it (ahead, the sides, behind, then the corners), one a cycle, while "
+                                         "the vehicle steers to that site; the first distinct reachable window "
+                                         "found becomes the site (0: no search)")
     survey_max_level: float = param(0.0, unit="1", min=0.0, max=100.0,
                                     doc="in the survey, no window brighter than this many times the median "
                                         "window counts (a slope facing a low sun is bright); 0: no limit")
@@ -391,7 +392,8 @@ class GuidanceState:
     site_bound_ne_m: tuple[float, float, float, float] | None = None
     """(north min, north max, east min, east max) sites must lie in (site_bound first-scan)."""
     search_step: int = 0
-    """Scans of the survey's search taken (survey_search_scans); past the last: the search is over."""
+    """The survey's search field the outstanding scan looks at (1..survey_search_scans); 0: none yet, past
+    the last: the search is over."""
     search_origin_ne_m: tuple[float, float] | None = None
     """The ground centre of the first scan, which the search's fields lie around ..."""
     search_axes: tuple[float, float, float, float] | None = None
@@ -970,7 +972,8 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
     allowed = np.isfinite(ground[..., 0])
     if params.reachability:
         allowed &= reach_mask(s, ground, pred, params, tolerance_m=0.25 * window_m)
-    inside = _inside_bound(ground, s, params)
+    searching = 0 < s.search_step <= params.survey_search_scans
+    inside = None if searching else _inside_bound(ground, s, params)  # a search field lies outside the bound
     if inside is not None and inside.any():
         allowed &= inside
     if max_level > 0.0:
@@ -1093,6 +1096,8 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
             ground_z: float, pred: ImpactPrediction, params: GuidanceParams,
             judge: FootprintJudge | None = None) -> GuidanceState:
     """Use a scan that passed its checks: score, choose, map, plan, and place the next scan."""
+    if _in_search(s, params):
+        return _search_decide(s, cyc, scan, vehicle, pose_now, ground_z, pred, params)
     fom = _score(scan, params, altitude_m(vehicle))
     pose_exp = _exposure_pose(scan, s)
     centres = footprint_centers(pose_exp, scan.request, ground_z)
@@ -1128,19 +1133,15 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
                 decisions=s.decisions + 1)
     cand = (float(centres[idx][0]), float(centres[idx][1]))
     kept_idx = current if current is not None else (params.grid[0] // 2, params.grid[1] // 2)
-    survey = (params.survey_window_fraction > 0.0 and s.site_ne_m is None
-              and s.search_step <= params.survey_search_scans)
+    survey = params.survey_window_fraction > 0.0 and s.site_ne_m is None
+    search = False
     spot = (params.spot_alt_m > 0.0 and altitude_m(vehicle) <= params.spot_alt_m and s.site_ne_m is not None
             and not holding)
     if survey or spot:
         if survey:
             got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, params.survey_window_fraction,
                                params.survey_distinct_ratio, params.survey_max_level)
-            if got is None and params.survey_search_scans > 0:
-                return _search_on(s, cyc, scan, vehicle, pose_now, pose_exp, ground_z, pred, params)
-            if got is not None and s.search_step > 0 and params.site_bound == "first-scan":
-                # found by the search: the site's ground is that scan's, not the first one's
-                s = replace(s, site_bound_ne_m=_scan_bounds(pose_exp, scan.request, ground_z) or s.site_bound_ne_m)
+            search = got is None and params.survey_search_scans > 0
         else:
             got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, params.spot_window_fraction, judge=judge)
         if got is not None:
@@ -1190,6 +1191,9 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
             centres_ne_m=tuple(float(x) for x in centres.ravel()),
             steering_kg_est=extra_propellant_kg(s.extra_dv_mps, params),
         )
+    if s.site_ne_m is not None and search:
+        s = _search_start(s, cyc, scan, vehicle, pose_now, pose_exp, ground_z, params)
+        return _to_mode(s, Mode.TRACK, cyc, "site chosen")
     if s.site_ne_m is not None:
         s = _place_request(s, cyc, vehicle, pose_now, ground_z, s.site_ne_m, anchor, True, params)
         return _to_mode(s, Mode.TRACK, cyc, "site chosen")
@@ -1218,35 +1222,86 @@ def _search_axes(pose: CameraPose, request: ScanRequest, ground_z: float, vehicl
     return centre, (ahead[0] * wa, ahead[1] * wa, right[0] * wr, right[1] * wr)
 
 
-def _search_on(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, pose_now: CameraPose,
-               pose_exp: CameraPose, ground_z: float, pred: ImpactPrediction,
-               params: GuidanceParams) -> GuidanceState:
-    """No distinct smooth area in this scan: place the next scan of the survey's search, or end the search.
+def _site(s: GuidanceState) -> tuple[float, float]:
+    assert s.site_ne_m is not None
+    return s.site_ne_m
 
-    The fields lie one scan width from the first scan's ground centre, ahead first; after the
-    last one (or if the first scan's ground cannot be mapped), the next scan is at the PIP again
-    and its subframes choose the first site, as without the search. No site is steered to meanwhile.
-    """
-    if s.search_step == 0:
-        axes = _search_axes(pose_exp, scan.request, ground_z, vehicle)
-        if axes is not None:
-            s = replace(s, search_origin_ne_m=axes[0], search_axes=axes[1])
-    step = s.search_step + 1
-    s = replace(s, search_step=step)
-    if step <= params.survey_search_scans and s.search_origin_ne_m is not None and s.search_axes is not None:
-        a, r = SEARCH_OFFSETS[step - 1]
+
+def _in_search(s: GuidanceState, params: GuidanceParams) -> bool:
+    """Whether the outstanding scan looks at one of the survey's search fields."""
+    return 0 < s.search_step <= params.survey_search_scans and s.site_ne_m is not None
+
+
+def _search_field(s: GuidanceState, cyc: _Cycle, vehicle: VehicleState, pose_now: CameraPose, ground_z: float,
+                  params: GuidanceParams) -> GuidanceState:
+    """Place the scan of search field `s.search_step`, or, past the last, the scan of the site again."""
+    assert s.site_ne_m is not None
+    if (s.search_step <= params.survey_search_scans and s.search_origin_ne_m is not None
+            and s.search_axes is not None):
+        a, r = SEARCH_OFFSETS[s.search_step - 1]
         an, ae, rn, re = s.search_axes
         target = (s.search_origin_ne_m[0] + a * an + r * rn, s.search_origin_ne_m[1] + a * ae + r * re)
-        cyc.event("search", f"no distinct smooth area in view: search scan {step} of "
-                            f"{params.survey_search_scans} at N {target[0]:.0f} E {target[1]:.0f}",
-                  step=step, target_n_m=target[0], target_e_m=target[1])
-    else:
+        cyc.event("search", f"search field {s.search_step} of {params.survey_search_scans} at "
+                            f"N {target[0]:.0f} E {target[1]:.0f}", step=s.search_step,
+                  target_n_m=target[0], target_e_m=target[1])
+        return _place_request(s, cyc, vehicle, pose_now, ground_z, target, None, False, params)
+    s = replace(s, search_step=params.survey_search_scans + 1)
+    return _place_request(s, cyc, vehicle, pose_now, ground_z, _site(s), None, True, params)
+
+
+def _search_start(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, pose_now: CameraPose,
+                  pose_exp: CameraPose, ground_z: float, params: GuidanceParams) -> GuidanceState:
+    """No distinct smooth area in the first scan: the next scans look at the fields around it."""
+    assert s.site_ne_m is not None
+    axes = _search_axes(pose_exp, scan.request, ground_z, vehicle)
+    if axes is None:  # the first scan's ground cannot be mapped: no search
         s = replace(s, search_step=params.survey_search_scans + 1)
-        target = pred.impact_ne_m
-        cyc.event("search", "search over, no distinct smooth area found: back to the view at the PIP",
-                  step=step)
-    s = _place_request(s, cyc, vehicle, pose_now, ground_z, target, None, False, params)
-    return _to_mode(s, Mode.ACQUIRE, cyc, "searching for a smooth area")
+        return _place_request(s, cyc, vehicle, pose_now, ground_z, _site(s), None, True, params)
+    cyc.event("search", "no distinct smooth area in the first view: searching around it")
+    s = replace(s, search_origin_ne_m=axes[0], search_axes=axes[1], search_step=1)
+    return _search_field(s, cyc, vehicle, pose_now, ground_z, params)
+
+
+def _search_decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, pose_now: CameraPose,
+                   ground_z: float, pred: ImpactPrediction, params: GuidanceParams) -> GuidanceState:
+    """A scan of a search field: its distinct reachable window, if any, becomes the site; the plan is renewed."""
+    pose_exp = _exposure_pose(scan, s)
+    fom = _score(scan, params, altitude_m(vehicle))
+    cyc.foms = tuple(tuple(float(x) for x in row) for row in fom)
+    s = replace(s, scans_accepted=s.scans_accepted + 1, last_scan_t_us=scan.t_exposure_us,
+                decisions=s.decisions + 1)
+    got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, params.survey_window_fraction,
+                       params.survey_distinct_ratio, params.survey_max_level)
+    over = _over_budget(s, got[0], pred, params) if got is not None else None
+    if got is not None and over is None:
+        cand, idx, _ = got
+        bound = _scan_bounds(pose_exp, scan.request, ground_z) if params.site_bound == "first-scan" else None
+        s = replace(s, site_ne_m=cand, site_index=idx, search_step=params.survey_search_scans + 1,
+                    site_bound_ne_m=bound or s.site_bound_ne_m)  # the site's ground is that field's now
+        cyc.chosen = idx
+        cyc.event("search", f"search field: a distinct smooth area at N {cand[0]:.1f} E {cand[1]:.1f}",
+                  site_n_m=cand[0], site_e_m=cand[1])
+    else:
+        if over is not None:
+            cyc.event("budget", f"search site refused: {over[0]:.2f} kg of steering propellant estimated, "
+                                f"budget {over[1]:.2f} kg", estimated_kg=over[0], budget_kg=over[1])
+        s = replace(s, search_step=s.search_step + 1)
+    s = _steer(s, cyc, pred, params)
+    plan = s.plan
+    v0 = plan.v0_ne_mps if plan is not None else (0.0, 0.0)
+    assert s.site_ne_m is not None
+    cyc.event("decision", f"alt {altitude_m(vehicle):.0f} m: site at N {s.site_ne_m[0]:.1f} "
+                          f"E {s.site_ne_m[1]:.1f}, bias {math.hypot(*v0):.1f} m/s (search)",
+              alt_m=altitude_m(vehicle), index=s.site_index, site_n_m=s.site_ne_m[0], site_e_m=s.site_ne_m[1],
+              foms=tuple(float(x) for x in fom.ravel()), fom_kind=params.fom, rule="survey",
+              pip_n_m=pred.impact_ne_m[0], pip_e_m=pred.impact_ne_m[1], time_to_go_s=pred.time_to_go_s,
+              bias_n_mps=v0[0], bias_e_mps=v0[1], limited_by=plan.limited_by if plan is not None else None,
+              request_id=scan.request.request_id, steering_kg_est=extra_propellant_kg(s.extra_dv_mps, params))
+    if _in_search(s, params):
+        s = _search_field(s, cyc, vehicle, pose_now, ground_z, params)
+    else:
+        s = _place_request(s, cyc, vehicle, pose_now, ground_z, _site(s), None, True, params)
+    return _to_mode(s, Mode.TRACK, cyc, "site chosen")
 
 
 def _designated(s: GuidanceState, cyc: _Cycle, site: tuple[float, float], alt: float,

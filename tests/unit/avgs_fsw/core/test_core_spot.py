@@ -270,48 +270,51 @@ def test_the_survey_can_refuse_a_smooth_window_much_brighter_than_the_rest(max_l
 
 
 @pytest.mark.parametrize("found", [True, False])
-def test_with_no_distinct_area_in_view_the_search_scans_around_it(found: bool) -> None:
+def test_with_no_distinct_area_in_view_the_search_looks_around_it(found: bool) -> None:
     params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
                             scan_placement="centre", samples=(40, 40), activation_alt_m=1000.0,
                             survey_window_fraction=0.15, survey_distinct_ratio=0.76, survey_search_scans=2)
     pose = CameraPose((0.0, 0.0, -600.0), NADIR_NORTH_UP_Q)
+
+    def ground_centre(req: ScanRequest) -> tuple[float, float]:
+        g = ray_to_ground(pose, req.center_tan[0], req.center_tan[1], 0.0)
+        assert g is not None
+        return g
+
     s, cmd, _ = step(initial_state(), GuidanceInputs(0, _vehicle(0.0, 600.0), None), params)
     first = cmd.scan_request
     assert first is not None
     width_m = 2 * first.half_width_tan * 600.0
     s, cmd, ev = step(s, GuidanceInputs(S, _vehicle(1.0, 600.0), Scan(first, 1, int(0.05 * S), rough_scan(None, 0, seed=1),
                                                                        pose.pos_ned_m, pose.q_wxyz)), params)
-    # rough everywhere: no site, and the next scan one width ahead (north: the vehicle does not move across)
-    assert s.site_ne_m is None and s.mode is Mode.ACQUIRE
+    # rough everywhere: a subframe centre is the site, as without the search, and the next scan looks one
+    # width ahead (north: the vehicle does not move across the ground)
+    first_site = s.site_ne_m
+    assert first_site is not None and s.mode is Mode.TRACK
     assert any(e.kind == "search" for e in ev)
-    ring = cmd.scan_request
-    assert ring is not None
-    centre = ray_to_ground(pose, ring.center_tan[0], ring.center_tan[1], 0.0)
-    assert centre is not None and math.dist(centre, (width_m, 0.0)) < 1.0
+    ahead = cmd.scan_request
+    assert ahead is not None and math.dist(ground_centre(ahead), (width_m, 0.0)) < 1.0
     sub = rough_scan((40, 40), 14, seed=3) if found else rough_scan(None, 0, seed=2)
-    s, cmd, _ = step(s, GuidanceInputs(2 * S, _vehicle(2.0, 600.0), Scan(ring, 2, int(1.05 * S), sub, pose.pos_ned_m,
+    s, cmd, _ = step(s, GuidanceInputs(2 * S, _vehicle(2.0, 600.0), Scan(ahead, 2, int(1.05 * S), sub, pose.pos_ned_m,
                                                                          pose.q_wxyz)), params)
-    if found:  # the smooth area in the second field: the site is in it, the bound that field's ground
-        h = ring.half_width_tan
-        disc = ray_to_ground(pose, ring.center_tan[0] - h + 2 * h * 40.5 / 120,
-                             ring.center_tan[1] - h + 2 * h * 40.5 / 120, 0.0)
+    assert cmd.scan_request is not None
+    if found:  # the smooth area in the field ahead is the site now, and the next scan is on it
+        h = ahead.half_width_tan
+        disc = ray_to_ground(pose, ahead.center_tan[0] - h + 2 * h * 40.5 / 120,
+                             ahead.center_tan[1] - h + 2 * h * 40.5 / 120, 0.0)
         assert s.site_ne_m is not None and disc is not None
         assert math.dist(s.site_ne_m, disc) < 6 * width_m / 120
+        assert math.dist(ground_centre(cmd.scan_request), s.site_ne_m) < 1.0
         return
-    # not there either: the second search field (to the side), then the view at the PIP again
-    assert s.site_ne_m is None and cmd.scan_request is not None
+    # not there either: the site is kept, the second field is to the side, and then the scans are on the site
+    assert s.site_ne_m == first_site
     side = cmd.scan_request
+    assert abs(ground_centre(side)[0]) < 1.0 and abs(abs(ground_centre(side)[1]) - width_m) < 1.0
     s, cmd, _ = step(s, GuidanceInputs(3 * S, _vehicle(3.0, 600.0), Scan(side, 3, int(2.05 * S),
                                                                          rough_scan(None, 0, seed=4),
                                                                          pose.pos_ned_m, pose.q_wxyz)), params)
-    assert s.site_ne_m is None and cmd.scan_request is not None
-    back = cmd.scan_request
-    centre = ray_to_ground(pose, back.center_tan[0], back.center_tan[1], 0.0)
-    assert centre is not None and math.hypot(*centre) < 1.0
-    s, cmd, _ = step(s, GuidanceInputs(4 * S, _vehicle(4.0, 600.0), Scan(back, 4, int(3.05 * S),
-                                                                         rough_scan(None, 0, seed=5),
-                                                                         pose.pos_ned_m, pose.q_wxyz)), params)
-    assert s.site_ne_m is not None  # the subframes choose, as without the search
+    assert s.site_ne_m == first_site and cmd.scan_request is not None
+    assert math.dist(ground_centre(cmd.scan_request), first_site) < 1.0
     assert s.search_step == params.survey_search_scans + 1
 
 
