@@ -919,7 +919,7 @@ def _divert_factor(points: npt.NDArray[np.float64], s: GuidanceState, pred: Impa
 
 def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float, pred: ImpactPrediction,
                  params: GuidanceParams, window_fraction: float = 0.0, distinct_ratio: float = 0.0,
-                 max_level: float = 0.0, judge: FootprintJudge | None = None,
+                 max_level: float = 0.0, judge: FootprintJudge | None = None, why: list[str] | None = None,
                  ) -> tuple[tuple[float, float], tuple[int, int], float] | None:
     """The best-scoring reachable window of the scan: (ground point, subframe holding it, score).
 
@@ -929,20 +929,24 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
     window brighter than that many times the median window's counts. With `judge`, the
     windows are scored by the true clearance at their ground points instead of by the
     image. None: no window can be placed or reached, none is distinct enough, or none
-    beats the current site by the hysteresis margin (the site is then kept).
+    beats the current site by the hysteresis margin (the site is then kept); `why`, if
+    given, then gets the reason.
     """
+    why = why if why is not None else []
     req = scan.request
     h = req.half_width_tan
     cu, cv = req.center_tan
     edges = rays_to_ground(pose, np.array([[cu - h, cv], [cu + h, cv]]), ground_z)
     if not np.all(np.isfinite(edges)):
+        why.append("the scan's edge misses the ground")
         return None
     width_m = float(np.hypot(*(edges[1] - edges[0])))
     across = req.grid[1] * req.samples[1]
     window_m = max(params.spot_window_m, window_fraction * width_m)
     win = window_samples_for(window_m, width_m, across)
     if win >= min(req.grid[0] * req.samples[0], across):
-        return None  # the scan is no larger than one footprint
+        why.append("the scan is no larger than a window")
+        return None
     sm = spot_map(scan.subframes, req, win)
     sample_m = width_m / across
     ground = rays_to_ground(pose, sm.center_tan, ground_z)
@@ -970,8 +974,10 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
     if params.divert_weight > 0.0:
         score = np.asarray(score * _divert_factor(ground, s, pred, width_m / req.grid[1], params))
     allowed = np.isfinite(ground[..., 0])
+    counts = [f"{int(allowed.sum())} of {allowed.size} windows on the ground"]
     if params.reachability:
         allowed &= reach_mask(s, ground, pred, params, tolerance_m=0.25 * window_m)
+        counts.append(f"{int(allowed.sum())} reachable")
     searching = 0 < s.search_step <= params.survey_search_scans
     inside = None if searching else _inside_bound(ground, s, params)  # a search field lies outside the bound
     if inside is not None and inside.any():
@@ -979,6 +985,7 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
     if max_level > 0.0:
         level = np.asarray(sm.level, dtype=np.float64)
         allowed &= level <= max_level * float(np.median(level))
+        counts.append(f"{int(allowed.sum())} under the brightness ceiling")
     current: float | None = None
     if s.site_ne_m is not None:
         d = np.hypot(ground[..., 0] - s.site_ne_m[0], ground[..., 1] - s.site_ne_m[1])
@@ -989,10 +996,15 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
             current = float(score[k])
     pick = best_spot(score, allowed, current, params.hysteresis_margin)
     if pick is None:
+        why.append(", ".join(counts) + ("; none beats the site by the hysteresis margin" if current is not None
+                                        and allowed.any() else ""))
         return None
     if distinct_ratio > 0.0:
         finite = np.asarray(score)[np.isfinite(score)]
         if finite.size == 0 or not float(score[pick]) <= distinct_ratio * float(np.median(finite)):
+            ratio = float(score[pick]) / float(np.median(finite)) if finite.size else math.nan
+            why.append(f"the best allowed window scores {ratio:.2f} of the median, not {distinct_ratio:g} "
+                       f"({', '.join(counts)})")
             return None
     uv = sm.center_tan[pick]
     rows, cols = req.grid
@@ -1270,8 +1282,9 @@ def _search_decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleSt
     cyc.foms = tuple(tuple(float(x) for x in row) for row in fom)
     s = replace(s, scans_accepted=s.scans_accepted + 1, last_scan_t_us=scan.t_exposure_us,
                 decisions=s.decisions + 1)
+    why: list[str] = []
     got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, params.survey_window_fraction,
-                       params.survey_distinct_ratio, params.survey_max_level)
+                       params.survey_distinct_ratio, params.survey_max_level, why=why)
     over = _over_budget(s, got[0], pred, params) if got is not None else None
     if got is not None and over is None:
         cand, idx, _ = got
@@ -1285,6 +1298,9 @@ def _search_decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleSt
         if over is not None:
             cyc.event("budget", f"search site refused: {over[0]:.2f} kg of steering propellant estimated, "
                                 f"budget {over[1]:.2f} kg", estimated_kg=over[0], budget_kg=over[1])
+        else:
+            cyc.event("search", f"search field {s.search_step}: nothing taken ({'; '.join(why)})",
+                      step=s.search_step)
         s = replace(s, search_step=s.search_step + 1)
     s = _steer(s, cyc, pred, params)
     plan = s.plan
