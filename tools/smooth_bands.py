@@ -1,12 +1,15 @@
 """Safe landings by how far the start was from smooth ground, on a `paper-lab` campaign.
 
     python tools/smooth_bands.py CAMPAIGN_DIR [MODE,MODE,...]
+    python tools/smooth_bands.py --figure OUT.png LABEL=CAMPAIGN_DIR:MODE ...
 
 For every run, the distance from the predicted impact point at activation to the edge of the
 nearest smooth area of its surface (negative: inside one) puts it in a band: inside, 0-50 m,
 50-100 m, 100 m or more. Printed per mode and band: runs, safe landings, and touchdowns inside a
 smooth area. Works for one surface and for a surface per run (`--surface-seed run`); the smooth
 areas come from the scenario's surface parameters (with the campaign's `--set` overrides).
+With `--figure`, the safe rate of each LABEL's mode per band (with Wilson intervals) and the share
+of its runs in each band are drawn side by side.
 """
 
 from __future__ import annotations
@@ -27,21 +30,88 @@ from sim_bridge.surface.presets import paper_lab_features
 BANDS = ((-np.inf, 0.0, "inside"), (0.0, 50.0, "0-50 m"), (50.0, 100.0, "50-100 m"), (100.0, np.inf, ">= 100 m"))
 
 
-def main(argv: list[str]) -> int:
-    if not argv or len(argv) > 2:
-        print(__doc__, file=sys.stderr)
-        return 2
-    db_path = Path(argv[0]) / "campaign.sqlite"
+def _campaign(path: Path) -> tuple[sqlite3.Connection, Any]:
+    db_path = path / "campaign.sqlite"
     if not db_path.is_file():
-        print(f"{argv[0]}: no campaign.sqlite (not a campaign directory)", file=sys.stderr)
-        return 2
+        raise SystemExit(f"{path}: no campaign.sqlite (not a campaign directory)")
     db = sqlite3.connect(db_path)
     ident = {k: json.loads(v) for k, v in db.execute("SELECT key, value FROM campaign")}
     sc = load_scenario(ident["scenario"], parse_overrides(ident.get("overrides", [])))
     if sc.surface_preset != "paper-lab":
-        print(f"{argv[0]}: surface preset {sc.surface_preset!r} has no smooth areas (paper-lab only)",
-              file=sys.stderr)
+        raise SystemExit(f"{path}: surface preset {sc.surface_preset!r} has no smooth areas (paper-lab only)")
+    return db, sc
+
+
+def _banded(path: Path, mode: str) -> list[tuple[int, int]]:
+    """(safe, runs) of `mode` per band."""
+    db, sc = _campaign(path)
+
+    @cache
+    def areas(seed: int) -> list[Any]:
+        return paper_lab_features(sc.surface_params, seed)[0]
+
+    out = [[0, 0] for _ in BANDS]
+    for seed, verdict, pn, pe in db.execute("SELECT surface_seed, verdict, act_pip_n_m, act_pip_e_m FROM runs "
+                                            "WHERE status = 'done' AND mode = ?", (mode,)):
+        if pn is None:
+            continue
+        d = min(float(np.hypot(pn - a.north_m, pe - a.east_m)) - a.radius_m for a in areas(int(seed)))
+        k = next(i for i, (lo, hi, _) in enumerate(BANDS) if lo <= d < hi)
+        out[k][0] += verdict == "safe"
+        out[k][1] += 1
+    return [(s, n) for s, n in out]
+
+
+def figure(out: Path, specs: list[str]) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hil.campaign import wilson_interval
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
+    width = 0.8 / max(len(specs), 1)
+    x = np.arange(len(BANDS))
+    top = 0.0
+    for k, spec in enumerate(specs):
+        label, _, rest = spec.partition("=")
+        path, _, mode = rest.rpartition(":")
+        if not label or not path or not mode:
+            raise SystemExit(f"{spec!r}: give LABEL=CAMPAIGN_DIR:MODE")
+        banded = _banded(Path(path), mode)
+        total = sum(n for _, n in banded)
+        rate = np.array([s / n if n else np.nan for s, n in banded])
+        ci = [wilson_interval(s, n) if n else (np.nan, np.nan) for s, n in banded]
+        err = np.array([[r - lo for r, (lo, _) in zip(rate, ci, strict=True)], [hi - r for r, (_, hi) in zip(rate, ci, strict=True)]])
+        pos = x - 0.4 + width * (k + 0.5)
+        ax1.bar(pos, 100 * rate, width, yerr=100 * err, capsize=3, label=f"{label} ({mode})")
+        shares = [100 * n / total for _, n in banded]
+        top = max(top, *shares)
+        ax2.bar(pos, shares, width, label=label)
+    for ax, title, ylabel in ((ax1, "safe landings by the start's distance from smooth ground", "safe (%)"),
+                              (ax2, "where the runs start", "runs (%)")):
+        ax.set_xticks(x, [b[2] for b in BANDS], fontsize=8)
+        ax.set_title(title, fontsize=9)
+        ax.set_ylabel(ylabel, fontsize=8)
+        ax.tick_params(labelsize=8)
+        ax.legend(fontsize=7, loc="upper center")
+    ax1.set_ylim(0, 140)
+    ax2.set_ylim(0, 1.5 * top)
+    ax1.set_yticks(range(0, 101, 20))
+    fig.tight_layout()
+    fig.savefig(out)
+    print(f"figure: {out}")
+    return 0
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) >= 3 and argv[0] == "--figure":
+        return figure(Path(argv[1]), argv[2:])
+    if not argv or len(argv) > 2:
+        print(__doc__, file=sys.stderr)
         return 2
+    db, sc = _campaign(Path(argv[0]))
 
     @cache
     def areas(seed: int) -> list[Any]:
