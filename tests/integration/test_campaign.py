@@ -136,6 +136,25 @@ def test_campaign_pairs_modes_and_reports(tiny: Path, tmp_path: Path) -> None:
     assert again.flown == 0
 
 
+def test_a_surface_per_run_keeps_the_surface_cache_within_its_bound(tiny: Path, tmp_path: Path,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    # an entry of the tiny surface is about 2.1 MB (heights, albedo, shading, hazard mask): room for one
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("AVGS_CACHE_DIR", str(cache))
+    monkeypatch.setenv("AVGS_CACHE_MAX_GB", "0.0035")
+    monkeypatch.setenv("AVGS_CACHE_MIN_FREE_GB", "0")
+    spec = CampaignSpec(str(tiny), runs=3, modes=("unguided",), seed=5, surface_seed="run")
+    result = run_campaign(spec, tmp_path / "c", workers=1, progress=False, report=True)
+    assert result.errors == 0 and result.flown == 3
+    db = sqlite3.connect(tmp_path / "c" / campaign_db.DB_NAME)
+    seeds = {r[0] for r in db.execute("SELECT surface_seed FROM runs WHERE status = 'done'")}
+    db.close()
+    assert seeds == {5, 6, 7}
+    files = [f for f in cache.rglob("*") if f.is_file()]
+    assert files and sum(f.stat().st_size for f in files) <= 3.5e6
+    assert len({f.parent for f in files if f.name == "surface.json"}) == 1  # the newest surface only
+
+
 def test_killed_campaign_resumes_to_the_same_database(tiny: Path, tmp_path: Path) -> None:
     modes = "unguided,guided-digital"
     ref = subprocess.run(_campaign_cmd(tiny, tmp_path / "ref", 2, modes), capture_output=True, text=True,
