@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import sqlite3
 import sys
+from collections.abc import Callable
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -30,7 +31,9 @@ from sim_bridge.surface.presets import paper_lab_features
 BANDS = ((-np.inf, 0.0, "inside"), (0.0, 50.0, "0-50 m"), (50.0, 100.0, "50-100 m"), (100.0, np.inf, ">= 100 m"))
 
 
-def _campaign(path: Path) -> tuple[sqlite3.Connection, Any]:
+def _campaign(path: Path) -> tuple[sqlite3.Connection, Callable[[int, float, float], float]]:
+    """The campaign's database, and the distance from a point of surface `seed` to the edge of its nearest
+    smooth area (negative inside one)."""
     db_path = path / "campaign.sqlite"
     if not db_path.is_file():
         raise SystemExit(f"{path}: no campaign.sqlite (not a campaign directory)")
@@ -39,23 +42,26 @@ def _campaign(path: Path) -> tuple[sqlite3.Connection, Any]:
     sc = load_scenario(ident["scenario"], parse_overrides(ident.get("overrides", [])))
     if sc.surface_preset != "paper-lab":
         raise SystemExit(f"{path}: surface preset {sc.surface_preset!r} has no smooth areas (paper-lab only)")
-    return db, sc
-
-
-def _banded(path: Path, mode: str) -> list[tuple[int, int]]:
-    """(safe, runs) of `mode` per band."""
-    db, sc = _campaign(path)
 
     @cache
     def areas(seed: int) -> list[Any]:
         return paper_lab_features(sc.surface_params, seed)[0]
 
+    def to_smooth(seed: int, n: float, e: float) -> float:
+        return min(float(np.hypot(n - a.north_m, e - a.east_m)) - a.radius_m for a in areas(int(seed)))
+
+    return db, to_smooth
+
+
+def _banded(path: Path, mode: str) -> list[tuple[int, int]]:
+    """(safe, runs) of `mode` per band."""
+    db, to_smooth = _campaign(path)
     out = [[0, 0] for _ in BANDS]
     for seed, verdict, pn, pe in db.execute("SELECT surface_seed, verdict, act_pip_n_m, act_pip_e_m FROM runs "
                                             "WHERE status = 'done' AND mode = ?", (mode,)):
         if pn is None:
             continue
-        d = min(float(np.hypot(pn - a.north_m, pe - a.east_m)) - a.radius_m for a in areas(int(seed)))
+        d = to_smooth(seed, pn, pe)
         k = next(i for i, (lo, hi, _) in enumerate(BANDS) if lo <= d < hi)
         out[k][0] += verdict == "safe"
         out[k][1] += 1
@@ -111,22 +117,14 @@ def main(argv: list[str]) -> int:
     if not argv or len(argv) > 2:
         print(__doc__, file=sys.stderr)
         return 2
-    db, sc = _campaign(Path(argv[0]))
-
-    @cache
-    def areas(seed: int) -> list[Any]:
-        return paper_lab_features(sc.surface_params, seed)[0]
-
-    def to_smooth(seed: int, n: float, e: float) -> float:
-        return min(float(np.hypot(n - a.north_m, e - a.east_m)) - a.radius_m for a in areas(seed))
-
+    db, to_smooth = _campaign(Path(argv[0]))
     rows = db.execute("SELECT run_index, mode, surface_seed, verdict, act_pip_n_m, act_pip_e_m, td_n_m, td_e_m "
                       "FROM runs WHERE status = 'done'").fetchall()
     modes = argv[1].split(",") if len(argv) == 2 else sorted({r[1] for r in rows})
     start: dict[int, float] = {}
     for i, _m, seed, _v, pn, pe, _tn, _te in rows:
         if pn is not None and i not in start:
-            start[i] = to_smooth(int(seed), pn, pe)
+            start[i] = to_smooth(seed, pn, pe)
     print(f"{'mode':16s} {'all':>10s} " + " ".join(f"{b[2]:>22s}" for b in BANDS))
     counts = [sum(lo <= d < hi for d in start.values()) for lo, hi, _ in BANDS]
     print(f"{'runs':16s} {len(start):>10d} " + " ".join(f"{c:>22d}" for c in counts))
@@ -136,7 +134,7 @@ def main(argv: list[str]) -> int:
         for lo, hi, _ in BANDS:
             band = [r for r in mine if lo <= start[r[0]] < hi]
             safe = sum(r[3] == "safe" for r in band)
-            inside = sum(r[6] is not None and to_smooth(int(r[2]), r[6], r[7]) < 0.0 for r in band)
+            inside = sum(r[6] is not None and to_smooth(r[2], r[6], r[7]) < 0.0 for r in band)
             cells.append(f"{safe:>4d}/{len(band):<4d} safe, {inside:>3d} in")
         total = sum(r[3] == "safe" for r in mine)
         print(f"{m:16s} {total:>4d}/{len(mine):<5d} " + " ".join(f"{c:>22s}" for c in cells))

@@ -978,8 +978,7 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
     if params.reachability:
         allowed &= reach_mask(s, ground, pred, params, tolerance_m=0.25 * window_m)
         counts.append(f"{int(allowed.sum())} reachable")
-    searching = 0 < s.search_step <= params.survey_search_scans
-    inside = None if searching else _inside_bound(ground, s, params)  # a search field lies outside the bound
+    inside = None if _in_search(s, params) else _inside_bound(ground, s, params)  # a search field lies outside it
     if inside is not None and inside.any():
         allowed &= inside
     if max_level > 0.0:
