@@ -1,16 +1,23 @@
-"""The flight software's MAVLink adapter: the one module of `avgs_fsw` that imports pymavlink.
+"""The flight software's MAVLink adapter: the one module of `avgs_fsw` that speaks MAVLink to the vehicle.
 
 MAVLink 2 and the common dialect are fixed here, by importing the generated
 `pymavlink.dialects.v20.common` module directly: no `mavutil`, no MAVLINK20
 environment variable, no process-wide dialect switch. The module has two layers:
 
 - the wire: link URLs, the transports (UDP, TCP, serial through termios), a
-  `MavEndpoint` that frames, signs and counts packets, and `TlogWriter`. The
-  simulator's vehicle endpoint uses this layer too, so both ends share one
-  implementation of the framing;
+  `MavEndpoint` that frames, signs (`avgs_fsw.link.signing`) and counts
+  packets, and `TlogWriter`. The simulator's vehicle endpoint uses this layer
+  too, so both ends share one implementation of the framing;
 - `FswLink`: the flight software's side (system 1, component 196, an onboard
   controller) that turns the vehicle's messages into a `VehicleState` and
   the guidance commands into MAVLink messages.
+
+The network is not trusted. A `udpout` link reads only its destination's
+datagrams; a `udpin` link answers only peers that sent a valid HEARTBEAT
+(capped in number, forgotten after a silence); a `tcpin` link keeps its
+client. `FswLink` checks every field of every message before it reaches the
+state (identity, range, enumeration, vehicle time, plausibility) and counts
+what it refuses by reason (`integrity()`).
 
 Message by message, `docs/icd-mavlink.md` is the contract.
 """
@@ -18,6 +25,7 @@ Message by message, `docs/icd-mavlink.md` is the contract.
 from __future__ import annotations
 
 import errno
+import ipaddress
 import logging
 import math
 import os
@@ -26,8 +34,8 @@ import socket
 import struct
 import termios
 import time
-from collections import deque
-from collections.abc import Callable, Iterable, Sequence
+from collections import Counter, OrderedDict, deque
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, Literal
@@ -37,7 +45,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from avgs_fsw.core.navfilter import PositionFilter
 from avgs_fsw.core.rotation import Quat, quat_multiply, quat_normalize, quat_to_euler
 from avgs_fsw.core.vehicle import VehicleState
-from avgs_fsw.errors import AvgsError
+from avgs_fsw.link import LinkError as LinkError  # the link's error family, re-exported
 from avgs_fsw.link.messages import (
     MAX_SCORES,
     AltitudeAgl,
@@ -60,6 +68,13 @@ from avgs_fsw.link.messages import (
     camera_q_from_gimbal_q,
     split_status_text,
 )
+from avgs_fsw.link.signing import (
+    SigningError,
+    SigningState,
+    check_key,
+    is_signed,
+    signing_time_10us,
+)
 from avgs_fsw.params import param
 
 log = logging.getLogger(__name__)
@@ -69,6 +84,8 @@ MAVLINK = mavlink2
 
 # Names of the AVGS values on the wire (MAVLink names are at most 10 characters).
 CYCLE_MARKER_NAME = "AVGS_CYC"
+REFUSED_COUNT_NAME = "AVGS_RFSD"
+"""NAMED_VALUE_INT: how many inbound packets the flight software has refused so far."""
 SCORES_ARRAY_NAME = "AVGS_FOM"
 SCORE_NAME_PREFIX = "FOM_"
 
@@ -101,9 +118,41 @@ DEFAULT_BAUD = 115200
 _UDP_MAX = 65535
 _STREAM_OUT_MAX_BYTES = 1 << 20
 
+# What a vehicle message may carry (beyond these it is refused as out of range).
+MAX_POSITION_M = 1.0e6
+MAX_SPEED_MPS = 2000.0
+MIN_ALT_M = -1000.0
+MAX_ALT_M = 1.0e5
+QUAT_NORM_TOLERANCE = 0.1
+MAX_VEHICLE_TIME_US = 0xFFFFFFFF * 1000
+"""The newest vehicle time a message may carry: what time_boot_ms (uint32 milliseconds) can say."""
 
-class LinkError(AvgsError):
-    """A MAVLink link cannot be opened or used."""
+INT32_MIN, INT32_MAX = -(1 << 31), (1 << 31) - 1
+_UINT64_MAX = (1 << 64) - 1
+_MAX_FOREIGN_SENDERS = 64
+_SIGNING_MISMATCH_PACKETS = 5
+_SIGNING_MISMATCH_S = 2.0
+
+Address = tuple[str, int]
+
+
+def _enum_values(name: str) -> frozenset[int]:
+    """The values of a MAVLink enumeration of the common dialect (without its ENUM_END marker)."""
+    return frozenset(v for v, e in mavlink2.enums[name].items() if not e.name.endswith("_ENUM_END"))
+
+
+LANDED_STATES = _enum_values("MAV_LANDED_STATE")
+VTOL_STATES = _enum_values("MAV_VTOL_STATE")
+SENSOR_ORIENTATIONS = _enum_values("MAV_SENSOR_ORIENTATION")
+
+
+def clamp_int32(value: int) -> int:
+    """The nearest value a MAVLink int32_t field can carry."""
+    return min(max(int(value), INT32_MIN), INT32_MAX)
+
+
+def _uint64(value: int) -> int:
+    return min(max(int(value), 0), _UINT64_MAX)
 
 
 class LinkUrlError(LinkError, ValueError):
@@ -229,6 +278,8 @@ class Transport:
     url: LinkUrl
     datagrams = False
     """True when each read is one whole datagram (UDP): a packet never spans two."""
+    peers_refused = 0
+    """Peers turned away: beyond the cap of a `udpin` link, a second client of a `tcpin` link."""
 
     def fileno(self) -> int:
         raise NotImplementedError
@@ -236,6 +287,17 @@ class Transport:
     def read(self) -> list[bytes]:
         """Everything that has arrived (datagrams or stream chunks), without waiting."""
         raise NotImplementedError
+
+    def read_from(self) -> list[tuple[bytes, Address | None]]:
+        """What `read` gives, each with the address it came from (None on a stream)."""
+        return [(data, None) for data in self.read()]
+
+    def admit(self, addr: Address) -> bool:
+        """Make `addr` a destination (it sent a valid HEARTBEAT); False if it is turned away."""
+        return True
+
+    def touch(self, addr: Address) -> None:
+        """`addr` sent a valid packet: an admitted peer stays admitted."""
 
     def write(self, data: bytes) -> bool:
         """Queue or send one packet; False when it was dropped."""
@@ -256,15 +318,38 @@ class Transport:
 
 
 class UdpTransport(Transport):
-    """UDP: `udpout` sends to HOST:PORT; `udpin` binds HOST:PORT and answers every sender seen."""
+    """UDP: `udpout` sends to HOST:PORT and reads only its replies; `udpin` binds HOST:PORT and answers admitted peers.
+
+    A `udpout` socket is bound to 127.0.0.1 when the destination is on the
+    loopback (else to every interface) and connected to the destination, so
+    the kernel hands it only the destination's datagrams. A `udpin` link
+    reads every sender but sends only to the peers admitted by `admit` (the
+    endpoint admits a sender once it has sent a valid HEARTBEAT): at most
+    `max_peers` of them, each forgotten after `peer_timeout_s` (local clock)
+    without a valid packet.
+    """
 
     datagrams = True
 
-    def __init__(self, url: LinkUrl) -> None:
+    def __init__(
+        self,
+        url: LinkUrl,
+        *,
+        peer_timeout_s: float = 10.0,
+        max_peers: int = 8,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.url = url
+        self._clock = clock
+        self._peer_timeout_s = float(peer_timeout_s)
+        self._max_peers = int(max_peers)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._peers: dict[tuple[str, int], None] = {}
-        self._dest: tuple[str, int] | None = None
+        self._peers: dict[Address, float] = {}
+        self._turned_away: OrderedDict[Address, None] = OrderedDict()
+        self._dest: Address | None = None
+        self.peers_refused = 0
+        self.foreign_datagrams = 0
+        """Datagrams a `udpout` socket read from somewhere other than its destination (dropped)."""
         try:
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
             if url.kind == "udpin":
@@ -272,7 +357,9 @@ class UdpTransport(Transport):
                 self._sock.bind((url.host, url.port))
             else:
                 self._dest = (socket.gethostbyname(url.host), url.port)
-                self._sock.bind(("0.0.0.0", 0))
+                loopback = ipaddress.ip_address(self._dest[0]).is_loopback
+                self._sock.bind(("127.0.0.1" if loopback else "0.0.0.0", 0))
+                self._sock.connect(self._dest)
         except OSError as exc:
             self._sock.close()
             raise LinkError(f"cannot open MAVLink link {url.text!r}: {exc}") from exc
@@ -282,7 +369,10 @@ class UdpTransport(Transport):
         return self._sock.fileno()
 
     def read(self) -> list[bytes]:
-        out: list[bytes] = []
+        return [data for data, _ in self.read_from()]
+
+    def read_from(self) -> list[tuple[bytes, Address | None]]:
+        out: list[tuple[bytes, Address | None]] = []
         while True:
             try:
                 data, addr = self._sock.recvfrom(_UDP_MAX)
@@ -292,15 +382,57 @@ class UdpTransport(Transport):
                 if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
                     continue
                 raise
-            if self._dest is None and addr not in self._peers:
-                self._peers[addr] = None
-                log.info("%s: peer %s:%d", self.url.text, addr[0], addr[1])
-            out.append(data)
+            source = (str(addr[0]), int(addr[1]))
+            if self._dest is not None and source != self._dest:
+                self.foreign_datagrams += 1  # queued before connect(): not the destination's
+                continue
+            out.append((data, source))
+
+    def _expire(self, now: float) -> None:
+        for addr, last_s in list(self._peers.items()):
+            if now - last_s > self._peer_timeout_s:
+                del self._peers[addr]
+                log.info("%s: peer %s:%d silent for %.0f s: dropped", self.url.text, addr[0], addr[1], now - last_s)
+
+    def admit(self, addr: Address) -> bool:
+        if self._dest is not None:
+            return addr == self._dest
+        now = self._clock()
+        self._expire(now)
+        if addr in self._peers:
+            self._peers[addr] = now
+            return True
+        if len(self._peers) >= self._max_peers:
+            if addr not in self._turned_away:
+                self.peers_refused += 1
+                self._turned_away[addr] = None
+                if len(self._turned_away) > 256:
+                    self._turned_away.popitem(last=False)
+                log.warning("%s: peer %s:%d turned away: %d peers already", self.url.text, addr[0], addr[1],
+                            len(self._peers))
+            return False
+        self._peers[addr] = now
+        self._turned_away.pop(addr, None)
+        log.info("%s: peer %s:%d", self.url.text, addr[0], addr[1])
+        return True
+
+    def touch(self, addr: Address) -> None:
+        if addr in self._peers:
+            self._peers[addr] = self._clock()
 
     def write(self, data: bytes) -> bool:
-        targets: Iterable[tuple[str, int]] = (self._dest,) if self._dest is not None else self._peers
+        if self._dest is not None:
+            try:
+                self._sock.send(data)
+                return True
+            except (BlockingIOError, InterruptedError):
+                return False
+            except OSError as exc:
+                log.debug("%s: send failed: %s", self.url.text, exc)
+                return False
+        self._expire(self._clock())
         sent = False
-        for addr in targets:
+        for addr in self._peers:
             try:
                 self._sock.sendto(data, addr)
                 sent = True
@@ -311,9 +443,12 @@ class UdpTransport(Transport):
         return sent
 
     @property
-    def peers(self) -> list[tuple[str, int]]:
-        """Where packets go: the destination of `udpout`, the senders seen by `udpin`."""
-        return [self._dest] if self._dest is not None else list(self._peers)
+    def peers(self) -> list[Address]:
+        """Where packets go: the destination of `udpout`, the admitted peers of `udpin`."""
+        if self._dest is not None:
+            return [self._dest]
+        self._expire(self._clock())
+        return list(self._peers)
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -325,13 +460,18 @@ class UdpTransport(Transport):
 
 
 class TcpTransport(Transport):
-    """TCP: `tcp` connects to HOST:PORT; `tcpin` listens there and serves the latest client."""
+    """TCP: `tcp` connects to HOST:PORT; `tcpin` listens there and serves one client while it stays connected.
+
+    A second client of a `tcpin` link is closed at once and counted
+    (`peers_refused`); the next one is served once the first has gone.
+    """
 
     def __init__(self, url: LinkUrl, connect_timeout_s: float = 5.0) -> None:
         self.url = url
         self._out = _StreamOut()
         self._conn: socket.socket | None = None
         self._listener: socket.socket | None = None
+        self.peers_refused = 0
         try:
             if url.kind == "tcpin":
                 self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -362,14 +502,21 @@ class TcpTransport(Transport):
         return self._listener.fileno()
 
     def _accept(self) -> None:
-        if self._listener is None:
-            return
-        try:
-            conn, addr = self._listener.accept()
-        except (BlockingIOError, InterruptedError):
-            return
-        log.info("%s: client %s:%d", self.url.text, addr[0], addr[1])
-        self._adopt(conn)
+        while self._listener is not None:
+            try:
+                conn, addr = self._listener.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                log.debug("%s: accept failed: %s", self.url.text, exc)
+                return
+            if self._conn is not None:
+                self.peers_refused += 1
+                log.warning("%s: client %s:%d refused: serving another", self.url.text, addr[0], addr[1])
+                conn.close()
+                continue
+            log.info("%s: client %s:%d", self.url.text, addr[0], addr[1])
+            self._adopt(conn)
 
     def read(self) -> list[bytes]:
         self._accept()
@@ -389,6 +536,8 @@ class TcpTransport(Transport):
                     raise LinkError(f"MAVLink link {self.url.text!r}: the connection was closed by the other end")
                 break
             out.append(data)
+        if self._conn is None:
+            self._accept()  # the client has gone: one waiting is served now
         return out
 
     def write(self, data: bytes) -> bool:
@@ -494,11 +643,18 @@ def set_raw_serial(fd: int, baud: int) -> None:
     termios.tcsetattr(fd, termios.TCSANOW, attrs)
 
 
-def open_transport(url: str | LinkUrl) -> Transport:
-    """Open the transport a link URL names."""
+
+def open_transport(
+    url: str | LinkUrl,
+    *,
+    peer_timeout_s: float = 10.0,
+    max_peers: int = 8,
+    clock: Callable[[], float] = time.monotonic,
+) -> Transport:
+    """Open the transport a link URL names (the peer limits apply to `udpin`)."""
     parsed = parse_link_url(url) if isinstance(url, str) else url
     if parsed.kind in ("udpin", "udpout"):
-        return UdpTransport(parsed)
+        return UdpTransport(parsed, peer_timeout_s=peer_timeout_s, max_peers=max_peers, clock=clock)
     if parsed.kind in ("tcp", "tcpin"):
         return TcpTransport(parsed)
     return SerialTransport(parsed)
@@ -552,7 +708,7 @@ class TlogWriter:
 
 def _signing_time_10us(wall_clock: Callable[[], float]) -> int:
     """MAVLink signing time: 10 microsecond units since 2015-01-01 UTC."""
-    return max(0, int((wall_clock() - 1420070400.0) * 100_000))
+    return signing_time_10us(wall_clock())
 
 
 class _FanOut:
@@ -566,7 +722,13 @@ class _FanOut:
 
 
 class Sender:
-    """One MAVLink component's outgoing side: its ids, sequence numbers and signature."""
+    """One MAVLink component's outgoing side: its ids, sequence numbers and signature.
+
+    With `signer` (an endpoint's `SigningState`) every packet is signed with
+    its key and the endpoint's next timestamp, so the components sharing an
+    endpoint share one timestamp that never goes back, across restarts too.
+    `signing_key` alone signs with a timestamp from `wall_clock`.
+    """
 
     def __init__(
         self,
@@ -576,46 +738,48 @@ class Sender:
         *,
         signing_key: bytes | None = None,
         wall_clock: Callable[[], float] = time.time,
+        signer: SigningState | None = None,
     ) -> None:
         self.mav = mavlink2.MAVLink(_FanOut(sink), srcSystem=system_id, srcComponent=component_id)
         self._wall_clock = wall_clock
-        if signing_key is not None:
-            _check_key(signing_key)
-            self.mav.signing.secret_key = signing_key
+        self._signer = signer
+        key = signer.key if signer is not None else signing_key
+        if key is not None:
+            self.mav.signing.secret_key = check_key(key)
             self.mav.signing.sign_outgoing = True
             self.mav.signing.link_id = 0
             self.mav.signing.timestamp = _signing_time_10us(wall_clock)
 
     def send(self, msg: Any) -> None:
-        if self.mav.signing.sign_outgoing:
+        if self._signer is not None:
+            self.mav.signing.timestamp = self._signer.next_timestamp()
+        elif self.mav.signing.sign_outgoing:
             self.mav.signing.timestamp = max(self.mav.signing.timestamp, _signing_time_10us(self._wall_clock))
         self.mav.send(msg)
 
 
 def _check_key(key: bytes) -> None:
-    if not isinstance(key, (bytes, bytearray)) or len(key) != 32:
-        raise LinkError("a MAVLink signing key is 32 bytes")
+    check_key(key)
 
 
-class _UnsignedOnly:
-    """allow_unsigned_callback that admits unsigned packets but never a bad signature.
-
-    pymavlink calls the callback for both; a bad signature bumps badsig_count
-    just before the call, which is how the two are told apart.
-    """
-
-    def __init__(self) -> None:
-        self._badsig = 0
-
-    def __call__(self, mav: Any, msg_id: int) -> bool:
-        if mav.signing.badsig_count != self._badsig:
-            self._badsig = mav.signing.badsig_count
-            return False
-        return True
+SIGNING_REASONS = ("unsigned", "bad_signature", "replayed")
+"""Why a keyed endpoint refuses a packet."""
 
 
 class MavEndpoint:
-    """One link: a transport, a MAVLink 2 parser (with optional signature checks) and counters."""
+    """One link: a transport, a MAVLink 2 parser, signature checks and counters.
+
+    With a key every packet must be signed with it (or may be unsigned when
+    `allow_unsigned`), with a timestamp newer than the newest accepted on its
+    stream, also in a previous run (`SigningState`, file named by
+    `signing_role`). What is refused is counted by reason in `refused`
+    (`bad_frame`, `decode_error`, `unsigned`, `bad_signature`, `replayed`).
+
+    `peer` (set by the owner) says which sources are the other end: a
+    `udpin` link admits an address once a valid HEARTBEAT from the peer came
+    from it, and `check_signing` raises when the peer's packets are all
+    refused for their signature (the two ends do not share a key).
+    """
 
     def __init__(
         self,
@@ -623,42 +787,133 @@ class MavEndpoint:
         *,
         signing_key: bytes | None = None,
         allow_unsigned: bool = False,
+        signing_role: str = "link",
+        peer_timeout_s: float = 10.0,
+        max_peers: int = 8,
+        clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
     ) -> None:
-        if signing_key is not None:
-            _check_key(signing_key)
-        self.transport = open_transport(url)
+        key = check_key(signing_key) if signing_key is not None else None
+        self._clock = clock
+        self.signing: SigningState | None = (
+            SigningState(key, signing_role, clock=clock, wall_clock=wall_clock) if key is not None else None
+        )
+        self.allow_unsigned = bool(allow_unsigned)
+        self.transport = open_transport(url, peer_timeout_s=peer_timeout_s, max_peers=max_peers, clock=clock)
         self.url = self.transport.url
         self.parser = mavlink2.MAVLink(None)
         self.parser.robust_parsing = True
-        if signing_key is not None:
-            self.parser.signing.secret_key = signing_key
-            self.parser.signing.timestamp = _signing_time_10us(time.time)
-            if allow_unsigned:
-                self.parser.signing.allow_unsigned_callback = _UnsignedOnly()
+        self.refused: Counter[str] = Counter()
         self.rx_packets = 0
-        self.rx_bad = 0
         self.tx_packets = 0
         self.tx_dropped = 0
+        self.peer: Callable[[int, int], bool] | None = None
+        self._peer_accepted = False
+        self._mismatch: Counter[str] = Counter()
+        self._mismatch_first_s: float | None = None
+        self._mismatch_last_s = 0.0
+        self._closed = False
+
+    @property
+    def rx_bad(self) -> int:
+        """Packets refused by framing, checksum or signature."""
+        return sum(self.refused.values())
+
+    @property
+    def signed(self) -> bool:
+        return self.signing is not None
+
+    @property
+    def peer_heard(self) -> bool:
+        """True once a packet of the peer was accepted."""
+        return self._peer_accepted
 
     def fileno(self) -> int:
         return self.transport.fileno()
 
+    def _is_peer(self, msg: Any) -> bool:
+        return self.peer is None or bool(self.peer(msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _refuse(self, reason: str, msg: Any | None = None) -> None:
+        self.refused[reason] += 1
+        if reason in ("unsigned", "bad_signature") and msg is not None and not self._peer_accepted and self._is_peer(msg):
+            now = self._clock()
+            self._mismatch[reason] += 1
+            if self._mismatch_first_s is None:
+                self._mismatch_first_s = now
+            self._mismatch_last_s = now
+
+    def _signature_refusal(self, msg: Any) -> str | None:
+        if self.signing is None:
+            return None
+        buf = msg.get_msgbuf()
+        if not is_signed(buf):
+            return None if self.allow_unsigned else "unsigned"
+        return self.signing.verify(buf, msg.get_srcSystem(), msg.get_srcComponent())
+
     def receive(self) -> list[Any]:
-        """Parse what has arrived: valid pymavlink messages (bad packets are only counted)."""
+        """Parse what has arrived: the accepted pymavlink messages (refused packets are only counted)."""
         out: list[Any] = []
-        for chunk in self.transport.read():
-            msgs = self.parser.parse_buffer(chunk) or []
+        for chunk, addr in self.transport.read_from():
+            try:
+                msgs = self.parser.parse_buffer(chunk) or []
+            except Exception as exc:  # noqa: BLE001 - whatever hostile bytes make the parser throw
+                log.debug("%s: the parser failed: %s", self.url.text, exc)
+                self._reset_parser()
+                self.refused["decode_error"] += 1
+                continue
             if self.transport.datagrams and self.parser.buf_len() > 0:
                 self._reset_parser()  # a truncated packet at the end of a datagram: never completed
-                self.rx_bad += 1
+                self.refused["bad_frame"] += 1
+            heartbeat = accepted = False
             for msg in msgs:
                 if msg.get_type() == "BAD_DATA":
-                    self.rx_bad += 1
+                    self.refused["bad_frame"] += 1
                     log.debug("%s: bad packet: %s", self.url.text, getattr(msg, "reason", ""))
                     continue
+                reason = self._signature_refusal(msg)
+                if reason is not None:
+                    self._refuse(reason, msg)
+                    log.debug("%s: packet refused (%s) from %d/%d", self.url.text, reason,
+                              msg.get_srcSystem(), msg.get_srcComponent())
+                    continue
                 self.rx_packets += 1
+                accepted = True
+                if self._is_peer(msg):
+                    self._peer_accepted = True
+                    heartbeat = heartbeat or msg.get_type() == "HEARTBEAT"
                 out.append(msg)
+            if addr is not None:
+                if heartbeat:
+                    self.transport.admit(addr)
+                elif accepted:
+                    self.transport.touch(addr)
+        if self.signing is not None:
+            self.signing.maybe_save()
         return out
+
+    def check_signing(self, peer_name: str) -> None:
+        """Raise SigningError when nothing of the peer was accepted but its packets keep failing their signature.
+
+        The rule: a key is set, not one packet of the peer has been accepted
+        since the link opened, and more than 5 of its packets, or packets over
+        2 s (local clock), were refused as unsigned or wrongly signed. Once
+        the peer has been heard, refusals are only counted.
+        """
+        if self.signing is None or self._peer_accepted or self._mismatch_first_s is None:
+            return
+        n = sum(self._mismatch.values())
+        if n <= _SIGNING_MISMATCH_PACKETS and self._mismatch_last_s - self._mismatch_first_s < _SIGNING_MISMATCH_S:
+            return
+        if self._mismatch["unsigned"] >= self._mismatch["bad_signature"]:
+            what = "unsigned (signing key on this side only?)"
+        else:
+            what = "signed with another key"
+        raise SigningError(f"MAVLink signing: {peer_name}'s packets are {what} ({n} refused on {self.url.text})")
+
+    def authenticated(self, msg: Any) -> bool:
+        """True when an accepted message was signed with this endpoint's key."""
+        return self.signing is not None and is_signed(msg.get_msgbuf())
 
     def _reset_parser(self) -> None:
         self.parser.buf = bytearray()
@@ -666,13 +921,33 @@ class MavEndpoint:
         self.parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
 
     def write(self, packet: bytes) -> None:
+        """Send a packet as it is (one of this endpoint's senders made it)."""
         if self.transport.write(packet):
             self.tx_packets += 1
         else:
             self.tx_dropped += 1
 
+    def forward(self, packet: bytes, *, authentic: bool) -> bytes:
+        """Send a packet that came from elsewhere; what went out.
+
+        On a keyed endpoint an authentic packet (made here, or vouched for by
+        the link it came in on) is signed again with this endpoint's key and
+        timestamp; anything else goes out as it came.
+        """
+        if self.signing is not None and authentic:
+            signed = self.signing.sign(packet)
+            if signed is not None:
+                packet = signed
+        self.write(packet)
+        return packet
+
     def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
         self.transport.close()
+        if self.signing is not None:
+            self.signing.close()
 
 
 def wait_readable(endpoints: Sequence[MavEndpoint], timeout_s: float) -> bool:
@@ -706,20 +981,30 @@ def _name(raw: Any) -> str:
     return str(raw)
 
 
+def _quat_norm(q: Sequence[float]) -> float:
+    return math.sqrt(sum(c * c for c in q))
+
+
 # ---------------------------------------------------------------------------
 # the flight software's link
 
 
 @dataclass(frozen=True, slots=True)
 class FswLinkParams:
-    """Identities and rates of the flight software on the MAVLink link."""
+    """Identities, rates and the inbound checks of the flight software on the MAVLink link."""
 
     system_id: int = param(1, min=1, max=255, doc="MAVLink system id: the lander's (the AVGS is a component of it)")
     component_id: int = param(196, min=1, max=255, doc="MAVLink component id (196: MAV_COMP_ID_OBSTACLE_AVOIDANCE)")
     vehicle_component_id: int = param(1, min=1, max=255, doc="the autopilot's component id")
-    gimbal_component_id: int = param(154, min=0, max=255, doc="the gimbal device's component id (0: any)")
+    gimbal_component_id: int = param(154, min=0, max=255, doc="the gimbal device's component id (0: any component of the vehicle)")
     heartbeat_period_s: float = param(1.0, unit="s", min=0.1, max=10.0, doc="HEARTBEAT period, vehicle time (wall time before the vehicle is heard)")
     named_scores: bool = param(True, doc="also send each score as NAMED_VALUE_FLOAT FOM_ij for ground-station plots")
+    max_time_jump_s: float = param(30.0, unit="s", min=0.1, max=3600.0, doc="a vehicle message more than this ahead of (or behind) the newest vehicle time is refused")
+    resync_s: float = param(3.0, unit="s", min=0.1, max=60.0, doc="local time of vehicle messages all refused for their (consistent) time before the link takes their clock (a vehicle reboot)")
+    landed_max_alt_m: float = param(10.0, unit="m", min=0.0, max=1000.0, doc="ON_GROUND is refused while the altitude above ground is higher")
+    landed_max_vz_mps: float = param(5.0, unit="m/s", min=0.0, max=100.0, doc="ON_GROUND is refused while the vertical speed is higher")
+    peer_timeout_s: float = param(10.0, unit="s", min=0.5, max=3600.0, doc="a udpin peer silent this long (local clock) gets nothing more until its next HEARTBEAT")
+    max_peers: int = param(8, min=1, max=1024, doc="most udpin peers served at once")
 
 
 @dataclass(frozen=True, slots=True)
@@ -752,6 +1037,28 @@ class _Assembly:
     times: dict[str, FieldTime] = field(default_factory=dict)
 
 
+@dataclass(slots=True)
+class _TimeRefusals:
+    """Vehicle messages refused for their time since the last accepted one: a candidate clock to take."""
+
+    start_s: float
+    lo_us: int
+    hi_us: int
+    count: int = 1
+
+
+_STATE_KINDS = frozenset({
+    "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "ALTITUDE", "DISTANCE_SENSOR",
+    "GIMBAL_DEVICE_ATTITUDE_STATUS", "EXTENDED_SYS_STATE", "SYSTEM_TIME",
+})
+"""The vehicle's messages that reach the state: only from the vehicle's own identity."""
+
+_VALUE_REASONS = frozenset({"range", "enum", "implausible"})
+_RESYNC_MIN_MESSAGES = 3
+_PLAUSIBILITY_WINDOW_US = 2_000_000
+"""Altitude and vertical speed older than this (vehicle time) do not judge a landed state."""
+
+
 class FswLink:
     """The flight software's MAVLink link to its vehicle.
 
@@ -760,6 +1067,14 @@ class FswLink:
     the `send_*` methods put the guidance commands on the wire. HEARTBEATs go
     out by themselves from `poll`. `clock` is the local monotonic clock used
     for arrival times and for heartbeats before vehicle time is known.
+
+    Nothing reaches the state unchecked: the vehicle's state messages only
+    from the vehicle's identity (the gimbal's attitude also from the gimbal),
+    finite and in range, with known enumerations, a vehicle time that does not
+    go back for its kind nor jump more than `max_time_jump_s` from the newest,
+    and a landed state the recent altitude and vertical speed agree with. A
+    vehicle whose clock really restarted is followed after `resync_s`.
+    `integrity()` counts what was refused, by reason.
     """
 
     def __init__(
@@ -771,17 +1086,22 @@ class FswLink:
         allow_unsigned: bool = False,
         clock: Callable[[], float] = time.monotonic,
         wall_clock: Callable[[], float] = time.time,
+        signing_role: str = "fsw",
     ) -> None:
-        self.params = params or FswLinkParams()
+        self.params = p = params or FswLinkParams()
         self._clock = clock
-        self._endpoint = MavEndpoint(url, signing_key=signing_key, allow_unsigned=allow_unsigned)
-        self._sender = Sender(
-            self.params.system_id,
-            self.params.component_id,
-            self._endpoint.write,
+        self._endpoint = MavEndpoint(
+            url,
             signing_key=signing_key,
+            allow_unsigned=allow_unsigned,
+            signing_role=signing_role,
+            peer_timeout_s=p.peer_timeout_s,
+            max_peers=p.max_peers,
+            clock=clock,
             wall_clock=wall_clock,
         )
+        self._endpoint.peer = self._is_vehicle
+        self._sender = Sender(p.system_id, p.component_id, self._endpoint.write, signer=self._endpoint.signing)
         self._mav = self._sender.mav
         self._assembly = _Assembly()
         self.position_filter: PositionFilter | None = None
@@ -789,10 +1109,15 @@ class FswLink:
         self._state_cache: VehicleState | None = None
         self._state_dirty = False
         self._vehicle_t_us: int | None = None
+        self._kind_t_us: dict[str, int] = {}
+        self._time_refusals: _TimeRefusals | None = None
         self._texts = StatusTextAssembler()
         self._text_id = 0
         self._rx_invalid = 0
         self._rx_ignored = 0
+        self._refused: Counter[str] = Counter()
+        self._foreign: OrderedDict[tuple[int, int], int] = OrderedDict()
+        self._foreign_overflow = 0
         self._last_hb_t_us: int | None = None
         self._last_hb_rx_s = -math.inf
         self._closed = False
@@ -804,6 +1129,8 @@ class FswLink:
         """What has arrived, as typed messages; waits up to `timeout_s` if nothing has.
 
         Also pushes out what a stream link (TCP, serial) still holds to send.
+        SigningError when the vehicle's packets fail their signature from the
+        start (the two ends do not share the key).
         """
         if self._endpoint.transport.wants_write():
             self._endpoint.transport.flush()
@@ -823,15 +1150,93 @@ class FswLink:
         out: list[VehicleMessage] = []
         now = self._clock()
         for msg in self._endpoint.receive():
-            typed = self._decode(msg, now)
+            try:
+                typed = self._decode(msg, now)
+            except Exception as exc:  # noqa: BLE001 - one message must never end the flight
+                self._refuse("decode_error", msg)
+                log.warning("%s from %d/%d could not be decoded: %s", msg.get_type(), msg.get_srcSystem(),
+                            msg.get_srcComponent(), exc)
+                continue
             if typed is not None:
                 out.append(typed)
+        self._endpoint.check_signing("the vehicle")
         return out
 
-    def _from_vehicle(self, msg: Any) -> bool:
-        return bool(msg.get_srcSystem() == self.params.system_id)
+    def _is_vehicle(self, system_id: int, component_id: int) -> bool:
+        """The vehicle's own identities: the autopilot and the gimbal device."""
+        p = self.params
+        return system_id == p.system_id and component_id in (p.vehicle_component_id, p.gimbal_component_id)
 
-    def _note_time(self, t_us: int) -> None:
+    def _trusted(self, kind: str, src: tuple[int, int]) -> bool:
+        p = self.params
+        if kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":
+            if src[0] != p.system_id or src[1] == p.component_id:
+                return False
+            return not p.gimbal_component_id or src[1] in (p.gimbal_component_id, p.vehicle_component_id)
+        return src == (p.system_id, p.vehicle_component_id)
+
+    def _refuse(self, reason: str, msg: Any) -> None:
+        self._refused[reason] += 1
+        if reason in _VALUE_REASONS:
+            self._rx_invalid += 1
+        log.debug("%s from %d/%d refused: %s", msg.get_type(), msg.get_srcSystem(), msg.get_srcComponent(), reason)
+
+    def _note_foreign(self, src: tuple[int, int]) -> None:
+        if src in self._foreign:
+            self._foreign[src] += 1
+        elif len(self._foreign) < _MAX_FOREIGN_SENDERS:
+            self._foreign[src] = 1
+            log.warning("vehicle messages from %d/%d, which is not the vehicle: refused", src[0], src[1])
+        else:
+            self._foreign_overflow += 1
+
+    def _time_refusal(self, kind: str, t_us: int, now: float) -> str | None:
+        """Why a vehicle time is refused for a message of `kind` (None: accepted, perhaps after a resync)."""
+        jump_us = int(self.params.max_time_jump_s * 1e6)
+        last = self._kind_t_us.get(kind)
+        newest = self._vehicle_t_us
+        reason = None
+        if last is not None and t_us < last:
+            reason = "time_backwards"
+        elif newest is not None and t_us > newest + jump_us:
+            reason = "time_jump"
+        elif newest is not None and t_us < newest - jump_us:
+            reason = "time_backwards"
+        if reason is None:
+            self._time_refusals = None
+            return None
+        w = self._time_refusals
+        if w is None or max(w.hi_us, t_us) - min(w.lo_us, t_us) > jump_us:
+            self._time_refusals = _TimeRefusals(now, t_us, t_us)
+            return reason
+        w.lo_us, w.hi_us, w.count = min(w.lo_us, t_us), max(w.hi_us, t_us), w.count + 1
+        if now - w.start_s >= self.params.resync_s and w.count >= _RESYNC_MIN_MESSAGES:
+            self._resync(t_us, w)
+            return None
+        return reason
+
+    def _resync(self, t_us: int, w: _TimeRefusals) -> None:
+        """Take the vehicle's clock again: every message for `resync_s` agreed on a time the link refused."""
+        log.warning("vehicle time re-synchronised at %d us (it was %s us): %d messages over %.1f s agreed on it",
+                    t_us, self._vehicle_t_us, w.count, self._clock() - w.start_s)
+        self._refused["time_resync"] += 1
+        jump_us = int(self.params.max_time_jump_s * 1e6)
+        a = self._assembly
+        for name in ("position", "attitude", "altitude", "gimbal", "landed"):
+            ft = a.times.get(name)
+            if ft is not None and abs(ft.t_us - t_us) > jump_us:
+                setattr(a, name, None)
+                del a.times[name]
+        self._kind_t_us.clear()
+        self._vehicle_t_us = None
+        self._time_refusals = None
+        self._last_hb_t_us = None
+        if self.position_filter is not None:
+            self.position_filter.reset()
+        self._state_dirty = True
+
+    def _note_time(self, kind: str, t_us: int) -> None:
+        self._kind_t_us[kind] = max(t_us, self._kind_t_us.get(kind, t_us))
         if self._vehicle_t_us is None or t_us > self._vehicle_t_us:
             self._vehicle_t_us = t_us
 
@@ -843,92 +1248,155 @@ class FswLink:
     def _decode(self, msg: Any, now: float) -> VehicleMessage | None:
         kind = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if src == (self.params.system_id, self.params.component_id):
-            return None  # our own packets, echoed back by a router
+        p = self.params
+        if src == (p.system_id, p.component_id):
+            self._refuse("own_identity", msg)  # our own identity is ours: an echo, or someone wearing it
+            return None
         if kind == "HEARTBEAT":
             hb = Heartbeat(src[0], src[1], msg.type, msg.autopilot, msg.base_mode, msg.custom_mode, msg.system_status)
-            if src == (self.params.system_id, self.params.vehicle_component_id):
+            if src == (p.system_id, p.vehicle_component_id):
                 self._assembly.times["vehicle_heartbeat"] = FieldTime(self._vehicle_t_us or 0, now)
             return hb
         if kind == "STATUSTEXT":
             text = self._texts.add(src, msg.id, msg.chunk_seq, _name(msg.text))
-            return StatusText(text, Severity(min(max(msg.severity, 0), 7))) if text is not None else None
-        if not self._from_vehicle(msg):
+            return StatusText(text, Severity(min(max(int(msg.severity), 0), 7))) if text is not None else None
+        if kind not in _STATE_KINDS:
             self._rx_ignored += 1
             return None
-        if kind == "LOCAL_POSITION_NED":
-            if not _finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz):
-                self._rx_invalid += 1
-                return None
-            t_us = msg.time_boot_ms * 1000
-            pos, vel = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
-            if self.position_filter is not None:
-                pos = self.position_filter.update(t_us, pos, vel)
-            lp = LocalPosition(t_us, pos, vel)
-            self._note_time(t_us)
-            self._set("position", lp, t_us, now)
-            return lp
-        if kind == "ATTITUDE_QUATERNION":
-            q = (msg.q1, msg.q2, msg.q3, msg.q4)
-            if not _finite(*q) or sum(c * c for c in q) < 1e-6:
-                self._rx_invalid += 1
-                return None
-            t_us = msg.time_boot_ms * 1000
-            rates = (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
-            att = Attitude(t_us, quat_normalize(q), rates if _finite(*rates) else (0.0, 0.0, 0.0))
-            self._note_time(t_us)
-            self._set("attitude", att, t_us, now)
-            return att
-        if kind == "ALTITUDE":
-            t_us = int(msg.time_usec)
-            if not _finite(msg.altitude_terrain) or msg.altitude_terrain <= -1000.0:
-                return None
-            alt = AltitudeAgl(t_us, float(msg.altitude_terrain))
-            self._note_time(t_us)
+        if not self._trusted(kind, src):
+            self._refuse("foreign", msg)
+            self._note_foreign(src)
+            return None
+        decode = getattr(self, f"_decode_{kind.lower()}")
+        typed: VehicleMessage | None = decode(msg, now)
+        return typed
+
+    def _checked_time(self, msg: Any, kind: str, t_us: int, now: float) -> bool:
+        """True if the message's vehicle time can be used; else it is refused and counted."""
+        if not 0 <= t_us <= MAX_VEHICLE_TIME_US:
+            self._refuse("range", msg)
+            return False
+        reason = self._time_refusal(kind, t_us, now)
+        if reason is not None:
+            self._refuse(reason, msg)
+            return False
+        return True
+
+    def _decode_local_position_ned(self, msg: Any, now: float) -> LocalPosition | None:
+        pos = (float(msg.x), float(msg.y), float(msg.z))
+        vel = (float(msg.vx), float(msg.vy), float(msg.vz))
+        if (not _finite(*pos, *vel) or max(abs(c) for c in pos) > MAX_POSITION_M
+                or math.sqrt(sum(v * v for v in vel)) > MAX_SPEED_MPS):
+            self._refuse("range", msg)
+            return None
+        t_us = int(msg.time_boot_ms) * 1000
+        if not self._checked_time(msg, "LOCAL_POSITION_NED", t_us, now):
+            return None
+        if self.position_filter is not None:
+            pos = self.position_filter.update(t_us, pos, vel)
+        lp = LocalPosition(t_us, pos, vel)
+        self._note_time("LOCAL_POSITION_NED", t_us)
+        self._set("position", lp, t_us, now)
+        return lp
+
+    def _decode_attitude_quaternion(self, msg: Any, now: float) -> Attitude | None:
+        q = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
+        if not _finite(*q) or abs(_quat_norm(q) - 1.0) > QUAT_NORM_TOLERANCE:
+            self._refuse("range", msg)
+            return None
+        t_us = int(msg.time_boot_ms) * 1000
+        if not self._checked_time(msg, "ATTITUDE_QUATERNION", t_us, now):
+            return None
+        rates = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
+        att = Attitude(t_us, quat_normalize(q), rates if _finite(*rates) else (0.0, 0.0, 0.0))
+        self._note_time("ATTITUDE_QUATERNION", t_us)
+        self._set("attitude", att, t_us, now)
+        return att
+
+    def _decode_altitude(self, msg: Any, now: float) -> AltitudeAgl | None:
+        agl = float(msg.altitude_terrain)
+        t_us = int(msg.time_usec)
+        if math.isnan(agl) or agl <= MIN_ALT_M:
+            return None  # MAVLink's "unknown" (-1000 and below; NaN from some autopilots): no reading
+        if math.isinf(agl) or agl > MAX_ALT_M or t_us > MAX_VEHICLE_TIME_US:
+            self._refuse("range", msg)
+            return None
+        if not self._checked_time(msg, "ALTITUDE", t_us, now):
+            return None
+        alt = AltitudeAgl(t_us, agl)
+        self._note_time("ALTITUDE", t_us)
+        self._set("altitude", alt, t_us, now)
+        return alt
+
+    def _decode_distance_sensor(self, msg: Any, now: float) -> AltitudeAgl | None:
+        if msg.orientation not in SENSOR_ORIENTATIONS:
+            self._refuse("enum", msg)
+            return None
+        if msg.orientation != mavlink2.MAV_SENSOR_ROTATION_PITCH_270:
+            self._rx_ignored += 1  # a sensor that does not look down
+            return None
+        if not msg.min_distance <= msg.current_distance <= msg.max_distance:
+            return None  # out of the sensor's range: no reading
+        t_us = int(msg.time_boot_ms) * 1000
+        if not self._checked_time(msg, "DISTANCE_SENSOR", t_us, now):
+            return None
+        alt = AltitudeAgl(t_us, msg.current_distance / 100.0)
+        self._note_time("DISTANCE_SENSOR", t_us)
+        if self._assembly.altitude is None or self._assembly.altitude.t_us < t_us:
             self._set("altitude", alt, t_us, now)
-            return alt
-        if kind == "DISTANCE_SENSOR":
-            if msg.orientation != mavlink2.MAV_SENSOR_ROTATION_PITCH_270:
-                return None
-            if not msg.min_distance <= msg.current_distance <= msg.max_distance:
-                return None
-            t_us = msg.time_boot_ms * 1000
-            alt = AltitudeAgl(t_us, msg.current_distance / 100.0)
-            self._note_time(t_us)
-            if self._assembly.altitude is None or self._assembly.altitude.t_us < t_us:
-                self._set("altitude", alt, t_us, now)
-            return alt
-        if kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":
-            if self.params.gimbal_component_id and src[1] not in (self.params.gimbal_component_id, self.params.vehicle_component_id):
-                return None
-            gq = tuple(msg.q)
-            if len(gq) != 4 or not _finite(*gq) or sum(c * c for c in gq) < 1e-6:
-                self._rx_invalid += 1
-                return None
-            gimbal_q: Quat = quat_normalize((gq[0], gq[1], gq[2], gq[3]))
-            earth = bool(msg.flags & (mavlink2.GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME | mavlink2.GIMBAL_DEVICE_FLAGS_YAW_LOCK))
-            if msg.flags & mavlink2.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME:
-                earth = False
-            if not earth:
-                if self._assembly.attitude is None:
-                    return None
-                _, _, yaw = quat_to_euler(self._assembly.attitude.att_q_wxyz)
-                gimbal_q = quat_normalize(quat_multiply((math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)), gimbal_q))
-            t_us = msg.time_boot_ms * 1000
-            ga = GimbalAttitude(t_us, camera_q_from_gimbal_q(gimbal_q))
-            self._note_time(t_us)
-            self._set("gimbal", ga, t_us, now)
-            return ga
-        if kind == "EXTENDED_SYS_STATE":
-            ls = LandedState(msg.landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND)
-            self._set("landed", ls, self._vehicle_t_us or 0, now)
-            return ls
-        if kind == "SYSTEM_TIME":
-            t_us = msg.time_boot_ms * 1000
-            self._note_time(t_us)
-            return SystemTime(t_us, int(msg.time_unix_usec))
-        self._rx_ignored += 1
-        return None
+        return alt
+
+    def _decode_gimbal_device_attitude_status(self, msg: Any, now: float) -> GimbalAttitude | None:
+        gq = tuple(float(c) for c in msg.q)
+        if len(gq) != 4 or not _finite(*gq) or abs(_quat_norm(gq) - 1.0) > QUAT_NORM_TOLERANCE:
+            self._refuse("range", msg)
+            return None
+        t_us = int(msg.time_boot_ms) * 1000
+        gimbal_q: Quat = quat_normalize((gq[0], gq[1], gq[2], gq[3]))
+        earth = bool(msg.flags & (mavlink2.GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME | mavlink2.GIMBAL_DEVICE_FLAGS_YAW_LOCK))
+        if msg.flags & mavlink2.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME:
+            earth = False
+        if not earth and self._assembly.attitude is None:
+            return None  # a vehicle-frame yaw needs the vehicle's heading first
+        if not self._checked_time(msg, "GIMBAL_DEVICE_ATTITUDE_STATUS", t_us, now):
+            return None
+        if not earth and self._assembly.attitude is not None:
+            _, _, yaw = quat_to_euler(self._assembly.attitude.att_q_wxyz)
+            gimbal_q = quat_normalize(quat_multiply((math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)), gimbal_q))
+        ga = GimbalAttitude(t_us, camera_q_from_gimbal_q(gimbal_q))
+        self._note_time("GIMBAL_DEVICE_ATTITUDE_STATUS", t_us)
+        self._set("gimbal", ga, t_us, now)
+        return ga
+
+    def _decode_extended_sys_state(self, msg: Any, now: float) -> LandedState | None:
+        if msg.landed_state not in LANDED_STATES or msg.vtol_state not in VTOL_STATES:
+            self._refuse("enum", msg)
+            return None
+        on_ground = msg.landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND
+        a = self._assembly
+        if on_ground and (
+            (a.altitude is not None and self._fresh(a.altitude.t_us)
+             and a.altitude.alt_agl_m > self.params.landed_max_alt_m)
+            or (a.position is not None and self._fresh(a.position.t_us)
+                and abs(a.position.vel_ned_mps[2]) > self.params.landed_max_vz_mps)
+        ):
+            self._refuse("implausible", msg)
+            return None
+        ls = LandedState(on_ground)
+        self._set("landed", ls, self._vehicle_t_us or 0, now)
+        return ls
+
+    def _fresh(self, t_us: int) -> bool:
+        """True when a value is recent enough to judge the vehicle by (a stale one says nothing of now)."""
+        newest = self._vehicle_t_us
+        return newest is None or newest - t_us <= _PLAUSIBILITY_WINDOW_US
+
+    def _decode_system_time(self, msg: Any, now: float) -> SystemTime | None:
+        t_us = int(msg.time_boot_ms) * 1000
+        if not self._checked_time(msg, "SYSTEM_TIME", t_us, now):
+            return None
+        self._note_time("SYSTEM_TIME", t_us)
+        return SystemTime(t_us, int(msg.time_unix_usec))
 
     def latest_state(self) -> VehicleState | None:
         """The newest vehicle state (its time is the position's), once position and attitude are in."""
@@ -962,7 +1430,7 @@ class FswLink:
 
     @property
     def vehicle_time_us(self) -> int | None:
-        """The newest vehicle time any vehicle message carried."""
+        """The newest vehicle time an accepted vehicle message carried."""
         return self._vehicle_t_us
 
     @property
@@ -976,6 +1444,28 @@ class FswLink:
             tx_dropped=e.tx_dropped,
             extra={"rx_ignored": self._rx_ignored},
         )
+
+    def refused(self) -> dict[str, int]:
+        """Inbound packets refused so far, by reason (the wire's and the decoder's together)."""
+        total = Counter(self._endpoint.refused)
+        total.update(self._refused)
+        return {k: v for k, v in sorted(total.items()) if v}
+
+    def refused_total(self) -> int:
+        return sum(self.refused().values())
+
+    def integrity(self) -> dict[str, Any]:
+        """What this link refused and who sent it: refusals by reason, signing, foreign senders, turned-away peers."""
+        refused = self.refused()
+        return {
+            "signing": self._endpoint.signed,
+            "allow_unsigned": self._endpoint.allow_unsigned,
+            "refused": refused,
+            "refused_total": sum(refused.values()),
+            "foreign_peers": len(self._foreign) + self._foreign_overflow,
+            "foreign_senders": [f"{s}/{c}" for s, c in list(self._foreign)[:16]],
+            "peers_refused": int(self._endpoint.transport.peers_refused),
+        }
 
     @property
     def transport(self) -> Transport:
@@ -1053,8 +1543,8 @@ class FswLink:
             distance = math.sqrt((x - px) ** 2 + (y - py) ** 2 + (z - pz) ** 2)
         self._sender.send(
             self._mav.landing_target_encode(
-                max(0, int(target.t_us)),
-                target.target_num,
+                _uint64(target.t_us),
+                target.target_num & 0xFF,
                 mavlink2.MAV_FRAME_LOCAL_NED,
                 0.0, 0.0, distance, 0.0, 0.0,
                 x, y, z,
@@ -1101,7 +1591,7 @@ class FswLink:
         data += [0.0] * (4 + MAX_SCORES - len(data))
         self._sender.send(
             self._mav.debug_float_array_encode(
-                max(0, int(scores.t_us)), SCORES_ARRAY_NAME.encode(), scores.cycle & 0xFFFF, data
+                _uint64(scores.t_us), SCORES_ARRAY_NAME.encode(), scores.cycle & 0xFFFF, data
             )
         )
         if self.params.named_scores and rows <= 10 and cols <= 10:
@@ -1112,11 +1602,21 @@ class FswLink:
                     self._sender.send(self._mav.named_value_float_encode(ms, name, float(scores.fom[i * cols + j])))
 
     def send_cycle_marker(self, marker: CycleMarker) -> None:
-        """NAMED_VALUE_INT "AVGS_CYC": the last message of the answer to one cycle."""
+        """NAMED_VALUE_INT "AVGS_CYC": the last message of the answer to one cycle (the cycle clamped to int32)."""
         self._sender.send(
-            self._mav.named_value_int_encode(time_boot_ms(marker.t_us), CYCLE_MARKER_NAME.encode(), int(marker.cycle))
+            self._mav.named_value_int_encode(
+                time_boot_ms(marker.t_us), CYCLE_MARKER_NAME.encode(), clamp_int32(marker.cycle)
+            )
         )
         self._endpoint.transport.flush()
+
+    def send_refusals(self) -> None:
+        """NAMED_VALUE_INT "AVGS_RFSD": how many inbound packets were refused so far (for the ground station)."""
+        self._sender.send(
+            self._mav.named_value_int_encode(
+                time_boot_ms(self._vehicle_t_us or 0), REFUSED_COUNT_NAME.encode(), clamp_int32(self.refused_total())
+            )
+        )
 
     # -- life ----------------------------------------------------------------
 

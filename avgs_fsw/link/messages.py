@@ -243,24 +243,39 @@ def split_status_text(text: str) -> list[str]:
 
 
 class StatusTextAssembler:
-    """Rebuilds long STATUSTEXTs from their chunks, per sender and text id."""
+    """Rebuilds long STATUSTEXTs from their chunks, per sender and text id.
+
+    Memory is bounded whatever arrives: at most `max_pending` texts wait for
+    their last chunk (the oldest is dropped for a new one), each of at most
+    256 chunks of at most 50 characters.
+    """
 
     def __init__(self, max_pending: int = 16) -> None:
         self._pending: dict[tuple[int, int, int], dict[int, str]] = {}
-        self._max_pending = max_pending
+        self._max_pending = max(1, int(max_pending))
+
+    @property
+    def pending_count(self) -> int:
+        """Texts waiting for their last chunk."""
+        return len(self._pending)
 
     def add(self, sender: tuple[int, int], text_id: int, chunk_seq: int, text: str) -> str | None:
         """Feed one chunk; the whole text once its last chunk is in, else None."""
+        text = text[:STATUS_TEXT_CHUNK_CHARS]
         if text_id == 0:
             return text
+        if not 0 <= chunk_seq < STATUS_TEXT_MAX_CHUNKS:
+            return None
         key = (sender[0], sender[1], text_id)
-        chunks = self._pending.setdefault(key, {})
+        chunks = self._pending.get(key)
+        if chunks is None:
+            while len(self._pending) >= self._max_pending:
+                self._pending.pop(next(iter(self._pending)))
+            chunks = self._pending[key] = {}
         chunks[chunk_seq] = text
         if len(text) < STATUS_TEXT_CHUNK_CHARS:
             del self._pending[key]
             return "".join(chunks[i] for i in sorted(chunks))
-        while len(self._pending) > self._max_pending:
-            self._pending.pop(next(iter(self._pending)))
         return None
 
 

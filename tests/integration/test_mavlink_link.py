@@ -268,9 +268,14 @@ def test_state_round_trip_over_udp() -> None:
 
         # Not due yet at 50 Hz: nothing goes out; at the next slot it does.
         assert not sim.publish_state(_state(2_010_000))
-        assert sim.publish_state(_state(2_020_000, alt_agl_m=3.25, landed=True, gimbal_q_wxyz=None))
+        slow = (0.0, 0.0, 0.5)
+        assert sim.publish_state(_state(2_020_000, vel_ned_mps=slow, alt_agl_m=3.25, gimbal_q_wxyz=None))
         got = _fsw_wait_state(fsw, 2_020_000)
         assert got.alt_agl_m == pytest.approx(3.25, abs=1e-3)
+        assert got.landed is False
+        assert sim.publish_state(_state(2_040_000, vel_ned_mps=(0.0, 0.0, 0.0), alt_agl_m=0.0, landed=True,
+                                        gimbal_q_wxyz=None))
+        got = _fsw_wait_state(fsw, 2_040_000)
         assert got.landed is True
         assert got.gimbal_q_wxyz == pytest.approx(sent.gimbal_q_wxyz, abs=1e-6)  # last report kept
         assert fsw.state_times().gimbal.t_us == 2_000_000  # type: ignore[union-attr]  # ...and visibly old
@@ -305,7 +310,8 @@ def test_commands_round_trip_over_udp(udp_listener: socket.socket) -> None:
         assert sim.last_cycle_marker == CycleMarker(5, 5_000_000)
 
         # What a ground station decodes on its own: the frames, masks and names of the ICD.
-        msgs, _ = _gcs_packets(udp_listener, lambda ms: any(m.get_type() == "NAMED_VALUE_INT" for m in ms))
+        msgs, _ = _gcs_packets(udp_listener, lambda ms: any(m.get_type() == "NAMED_VALUE_INT" and m.get_srcComponent() == 196
+                                                            for m in ms))
         by_type: dict[str, list[Any]] = {}
         for m in msgs:
             if m.get_srcComponent() == 196:
@@ -409,6 +415,7 @@ def test_cycle_marker_wait_times_out_and_matches() -> None:
         assert 0.19 <= time.monotonic() - t0 < 1.5
         assert sim.stats.extra["cycle_timeouts"] == 1
 
+        sim.publish_state(_state(3_000_000), force=True)  # the boundary the flight software answers
         fsw.send(BiasVelocity(3_000_000, (0.5, 0.25)))
         fsw.send(CycleMarker(3, 3_000_000))
         idle_calls: list[int] = []
@@ -542,7 +549,9 @@ def test_mavutil_in_the_same_process_does_not_change_the_wire() -> None:
     assert out.stdout.split() == ["253", "1.0"]
 
 
-def test_signed_link_accepts_its_key_only(udp_listener: socket.socket) -> None:
+def test_signed_link_accepts_its_key_only(udp_listener: socket.socket, tmp_path: Path,
+                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("AVGS_STATE_DIR", str(tmp_path))
     sim, fsw = _pair(f"udpout:127.0.0.1:{udp_listener.getsockname()[1]}", signing_key=KEY, fsw_signing_key=KEY)
     try:
         sim.publish_state(_state(1_000_000), force=True)
@@ -589,7 +598,8 @@ while True:
     m = log.recv_match()
     if m is None:
         break
-    rows.append([m.get_type(), m.get_srcSystem(), m.get_srcComponent(), m._timestamp, getattr(m, "time_boot_ms", None)])
+    rows.append([m.get_type(), m.get_srcSystem(), m.get_srcComponent(), m._timestamp, getattr(m, "time_boot_ms", None),
+                 getattr(m, "name", None)])
 print(json.dumps(rows))
 """
 
@@ -615,7 +625,7 @@ def test_tlog_is_readable_by_pymavlink(tmp_path: Path) -> None:
     assert "BAD_DATA" not in {r[0] for r in rows}
     sources = {(r[1], r[2]) for r in rows if r[0] == "HEARTBEAT"}
     assert {(1, 1), (1, 196), (1, 154), (1, 100)} <= sources
-    markers = [r for r in rows if r[0] == "NAMED_VALUE_INT"]
+    markers = [r for r in rows if r[0] == "NAMED_VALUE_INT" and r[5] == "AVGS_CYC"]
     assert [r[4] for r in markers] == [1000, 2000, 3000]
     # The log's clock is the flight's: epoch plus vehicle time.
     for r in rows:
