@@ -2,12 +2,15 @@
 
 It declares a queryable on `avgs/<vehicle>/camera/scan`, decodes each request,
 calls the `render(request) -> Scan` it was built with, stamps the frame
-counter and replies with the encoded frame (see docs/icd-zenoh.md); every
-frame is also published on `avgs/<vehicle>/camera/frames` for viewers and
-recorders, and `avgs/<vehicle>/camera/info` answers with the device
-description as JSON. Requests are queued; a worker thread serves them
-(`start()`), or the owner serves them from its own loop with `poll()` so that
-rendering runs in the simulator's thread (lockstep).
+counter and replies with the encoded frame, the request's nonce echoed (see
+docs/icd-zenoh.md); every frame is also published on
+`avgs/<vehicle>/camera/frames` for viewers and recorders, and
+`avgs/<vehicle>/camera/info` answers with the device description and the
+server's stream id as JSON. Requests are queued, at most
+`max_pending_queries` of them (more are answered "busy" at once); a worker
+thread serves them (`start()`), or the owner serves them from its own loop
+with `poll()` so that rendering runs in the simulator's thread (lockstep).
+`counts()` tells what was asked and answered.
 
 Run as a program (`python -m sim_bridge.camera_server`) it serves a synthetic
 ramp scene, for tests, benchmarks and trying out a driver.
@@ -36,7 +39,7 @@ import numpy.typing as npt
 import zenoh
 
 from avgs_fsw.camera.driver import CameraInfo, FrameError, SampleType, clip_request
-from avgs_fsw.camera.wire import decode_request, encode_frame, encode_info
+from avgs_fsw.camera.wire import REQUEST_STRUCT, encode_frame, encode_info, read_request, set_nonce
 from avgs_fsw.camera.zenoh_driver import DEFAULT_ENDPOINT, camera_keys, zenoh_config
 from avgs_fsw.core.rotation import matrix_to_quat
 from avgs_fsw.core.scan import Scan, ScanRequest
@@ -65,6 +68,14 @@ class CameraServerOptions:
     shm: bool = param(False, doc="shared-memory transport (one host; leaves /dev/shm/*.zenoh behind)")
     config: str = param("", doc="Zenoh JSON5 config file read first; these options override it")
     publish_frames: bool = param(True, doc="also publish every frame on avgs/<vehicle>/camera/frames")
+    max_pending_queries: int = param(32, min=1, max=100_000,
+                                     doc="scan queries waiting to be served at most; more are answered 'busy'")
+
+
+COUNT_NAMES = ("queries", "frames_served", "bad_requests", "render_errors", "dropped_queries")
+"""What `CameraServer.counts()` reports: scan queries received (served, refused or dropped), frames
+served, queries that are no scan request of this format version, renderer failures, and queries
+answered 'busy' because `max_pending_queries` were already waiting."""
 
 
 class CameraServer:
@@ -77,15 +88,18 @@ class CameraServer:
         self.options = options or CameraServerOptions()
         self.keys = camera_keys(self.options.vehicle)
         self.stream_id = stream_id if stream_id is not None else int.from_bytes(os.urandom(4), "little")
+        self.queries = 0
         self.frames_served = 0
         self.bad_requests = 0
         self.render_errors = 0
+        self.dropped_queries = 0
         self._counter = 0
-        self._queue: queue.SimpleQueue[zenoh.Query] = queue.SimpleQueue()
+        self._count_lock = threading.Lock()
+        self._queue: queue.SimpleQueue[zenoh.Query] = queue.SimpleQueue()  # bounded in _enqueue
         self._session: zenoh.Session | None = None
         self._entities: list[zenoh.Queryable[None] | zenoh.Publisher] = []
         self._publisher: zenoh.Publisher | None = None
-        self._info_bytes = encode_info(info)
+        self._info_bytes = encode_info(info, stream_id=self.stream_id)
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
 
@@ -103,7 +117,7 @@ class CameraServer:
                                     f"{list(o.listen)}: {exc}") from None
         self._session = session
         self._entities = [
-            session.declare_queryable(self.keys.scan, self._queue.put),
+            session.declare_queryable(self.keys.scan, self._enqueue),
             session.declare_queryable(self.keys.info, self._answer_info),
         ]
         if o.publish_frames:
@@ -141,6 +155,15 @@ class CameraServer:
         self.start()
         return self
 
+    def counts(self) -> dict[str, int]:
+        """What was asked and answered since the server was made, by name (`COUNT_NAMES`), for a run summary."""
+        with self._count_lock:
+            return {name: int(getattr(self, name)) for name in COUNT_NAMES}
+
+    def _count(self, name: str) -> None:
+        with self._count_lock:
+            setattr(self, name, getattr(self, name) + 1)
+
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.stop()
@@ -168,6 +191,21 @@ class CameraServer:
                 continue
             self._serve(query)
 
+    def _enqueue(self, query: zenoh.Query) -> None:
+        """The scan queryable's callback (Zenoh's thread): queue the query, or answer 'busy' when full."""
+        with self._count_lock:  # a SimpleQueue wakes the worker faster than a bounded queue.Queue
+            self.queries += 1
+            if self._queue.qsize() < self.options.max_pending_queries:
+                self._queue.put(query)
+                return
+            self.dropped_queries += 1
+        try:
+            query.reply_err(f"busy: {self.options.max_pending_queries} scan queries already waiting")
+        except zenoh.ZError as exc:
+            log.warning("camera server: busy reply failed: %s", exc)
+        finally:
+            query.drop()
+
     def _answer_info(self, query: zenoh.Query) -> None:
         try:
             query.reply(self.keys.info, self._info_bytes)
@@ -177,26 +215,30 @@ class CameraServer:
     def _serve(self, query: zenoh.Query) -> None:
         try:
             payload = query.payload
-            if payload is None:
-                self.bad_requests += 1
-                query.reply_err("scan query carries no request payload")
+            size = 0 if payload is None else len(payload)
+            if payload is None or size != REQUEST_STRUCT.size:  # refused from its length, never copied
+                self._count("bad_requests")
+                log.warning("camera server: bad request: %d bytes, a request has %d", size, REQUEST_STRUCT.size)
+                query.reply_err(f"bad request: {size} bytes, a scan request has {REQUEST_STRUCT.size}")
                 return
             try:
-                request = decode_request(payload.to_bytes())
+                wire = read_request(payload.to_bytes())
             except FrameError as exc:
-                self.bad_requests += 1
+                self._count("bad_requests")
                 log.warning("camera server: bad request: %s", exc)
                 query.reply_err(f"bad request: {exc}")
                 return
+            request = wire.request
             try:
-                data = self.render_frame(request)
+                data = set_nonce(self.render_frame(request), wire.nonce)
             except Exception as exc:  # the renderer is the owner's code: report, keep serving
-                self.render_errors += 1
+                self._count("render_errors")
                 log.warning("camera server: request %d not rendered: %s", request.request_id, exc)
                 query.reply_err(f"request {request.request_id} not rendered: {exc}")
                 return
-            self.frames_served += 1
+            self._count("frames_served")
             query.reply(self.keys.scan, data)
+            query.drop()  # the query ends here: the driver reads replies until it does
             if self._publisher is not None:
                 self._publisher.put(data)
         except zenoh.ZError as exc:
@@ -205,7 +247,10 @@ class CameraServer:
             query.drop()
 
     def render_frame(self, request: ScanRequest) -> bytes:
-        """Render `request`, check the result answers it, stamp the frame counter and encode it."""
+        """Render `request`, check the result answers it, stamp the frame counter and encode it.
+
+        The frame leaves with nonce 0; the server sets the query's nonce when it replies.
+        """
         scan = self.render(request)
         if scan.request.request_id != request.request_id or scan.request.t_request_us != request.t_request_us:
             raise SimError(f"renderer answered request {scan.request.request_id}, not {request.request_id}")
@@ -350,6 +395,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--listen", action="append", default=None, help=f"endpoint (default {DEFAULT_ENDPOINT})")
     p.add_argument("--connect", action="append", default=[])
     p.add_argument("--shm", action="store_true", help="enable the shared-memory transport")
+    p.add_argument("--config", default="", help="Zenoh JSON5 config file (authentication, TLS, access control)")
     p.add_argument("--grid", type=_pair, default=(3, 3), help="ROWSxCOLS")
     p.add_argument("--samples", type=_pair, default=(100, 100), help="LINESxELEMENTS")
     p.add_argument("--sample-type", default="f32", choices=[s.value for s in SampleType])
@@ -363,7 +409,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     info = synthetic_info(grid=args.grid, samples=args.samples, sample_type=SampleType(args.sample_type),
                           tfv_deg=args.tfv_deg)
     options = CameraServerOptions(vehicle=args.vehicle, listen=tuple(args.listen or [DEFAULT_ENDPOINT]),
-                                  connect=tuple(args.connect), shm=args.shm)
+                                  connect=tuple(args.connect), shm=args.shm, config=args.config)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

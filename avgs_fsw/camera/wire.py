@@ -2,11 +2,12 @@
 
 Shared by the Zenoh camera driver, the simulator's camera server, the frame
 recorder and the replay driver, and specified in docs/icd-zenoh.md. A frame
-is a fixed little-endian header (`FRAME_HEADER`, 160 bytes in version 1)
+is a fixed little-endian header (`FRAME_HEADER`, 168 bytes in version 2)
 followed by the samples in raster order (rows, cols, lines, elements) and an
-optional JSON object of extra values. Decoding checks magic, version and
-every length, and refuses with a FrameError naming the reason; the samples
-are a read-only numpy view of the received buffer (no copy).
+optional JSON object of extra values. The request carries a nonce the frame
+answering it echoes. Decoding checks magic, version and every length,
+refuses with a FrameError naming the reason (and nothing else, whatever the
+bytes); the samples are a read-only numpy view of the received buffer.
 """
 
 from __future__ import annotations
@@ -27,14 +28,22 @@ REQUEST_MAGIC = b"AVGQ"
 FRAME_FORMAT_VERSION = SCAN_FORMAT_VERSION
 """Version of the frame, request and info layouts; a receiver refuses any other."""
 
-FRAME_HEADER = struct.Struct("<4sHHIIQQqqHHHHB3xIddd3d4ddQ")
+FRAME_HEADER = struct.Struct("<4sHHIIQQqqHHHHB3xIddd3d4ddQQ")
 """magic, version, header_len, flags, stream_id, frame_counter, request_id, t_request_us,
 t_exposure_us, rows, cols, lines, elements, sample_type, extra_len, center_u, center_v,
-half_width_tan, camera_pos_ned_m[3], camera_q_wxyz[4], pixel_clock_hz, samples_len."""
+half_width_tan, camera_pos_ned_m[3], camera_q_wxyz[4], pixel_clock_hz, samples_len, nonce."""
 
-REQUEST_STRUCT = struct.Struct("<4sHHQqdddHHHH8x")
+REQUEST_STRUCT = struct.Struct("<4sHHQqdddHHHHQ")
 """magic, version, length, request_id, t_request_us, center_u, center_v, half_width_tan,
-rows, cols, lines, elements, reserved."""
+rows, cols, lines, elements, nonce."""
+
+FRAME_NONCE_OFFSET = FRAME_HEADER.size - 8
+"""Where the header holds the nonce it echoes (the last field of the version 2 header)."""
+
+MAX_HEADER_LEN = 4096
+"""Longest header accepted: a later sender may append fields, not kilobytes of them."""
+MAX_EXTRA_LEN = 65536
+"""Longest extra JSON accepted, in bytes."""
 
 FLAG_POSITION_VALID = 1 << 0
 FLAG_ATTITUDE_VALID = 1 << 1
@@ -52,7 +61,7 @@ _U64_MAX = 0xFFFF_FFFF_FFFF_FFFF
 
 @dataclass(frozen=True, slots=True)
 class FrameHeader:
-    """The checked header of one frame; `samples_offset` is where the samples start."""
+    """The checked header of one frame; the samples start at `header_len`."""
 
     format_version: int
     header_len: int
@@ -72,27 +81,51 @@ class FrameHeader:
     pixel_clock_hz: float | None
     samples_len: int
     extra_len: int
+    nonce: int = 0
+    """The nonce of the request this frame answers (0: a frame made for no query, e.g. recorded)."""
 
     @property
     def placement_adjusted(self) -> bool:
         return bool(self.flags & FLAG_PLACEMENT_ADJUSTED)
 
 
-def encode_request(request: ScanRequest) -> bytes:
-    """The 64-byte binary form of a scan request."""
+@dataclass(frozen=True, slots=True)
+class WireRequest:
+    """A decoded scan request and the nonce its answer must echo."""
+
+    request: ScanRequest
+    nonce: int
+
+
+@dataclass(frozen=True, slots=True)
+class InfoReply:
+    """A decoded device description and the camera session (`stream_id`) that gave it."""
+
+    info: CameraInfo
+    stream_id: int
+
+
+def encode_request(request: ScanRequest, *, nonce: int) -> bytes:
+    """The 64-byte binary form of a scan request; `nonce` (64 bits) is echoed by the frame answering it."""
     rows, cols = request.grid
     lines, elements = request.samples
     _check_range("request_id", request.request_id, _U64_MAX)
+    _check_range("nonce", nonce, _U64_MAX)
     for name, n in (("grid rows", rows), ("grid cols", cols), ("lines", lines), ("elements", elements)):
         _check_range(name, n, _U16_MAX)
     return REQUEST_STRUCT.pack(
         REQUEST_MAGIC, FRAME_FORMAT_VERSION, REQUEST_STRUCT.size, request.request_id,
         request.t_request_us, float(request.center_tan[0]), float(request.center_tan[1]),
-        float(request.half_width_tan), rows, cols, lines, elements)
+        float(request.half_width_tan), rows, cols, lines, elements, nonce)
 
 
 def decode_request(data: bytes | bytearray | memoryview) -> ScanRequest:
     """A scan request from its binary form, or FrameError with the reason."""
+    return read_request(data).request
+
+
+def read_request(data: bytes | bytearray | memoryview) -> WireRequest:
+    """A scan request and its nonce from the binary form, or FrameError with the reason."""
     buf = memoryview(data)
     if len(buf) < 8:
         raise FrameError("short", f"request of {len(buf)} bytes is shorter than its 8-byte preamble")
@@ -104,16 +137,18 @@ def decode_request(data: bytes | bytearray | memoryview) -> ScanRequest:
     if length != REQUEST_STRUCT.size or len(buf) != REQUEST_STRUCT.size:
         raise FrameError("size", f"request of {len(buf)} bytes (length field {length}), "
                                  f"expected {REQUEST_STRUCT.size}")
-    (_, _, _, request_id, t_request_us, cu, cv, hw, rows, cols, lines, elements) = REQUEST_STRUCT.unpack(buf)
-    return ScanRequest(request_id=request_id, center_tan=(cu, cv), half_width_tan=hw,
-                       grid=(rows, cols), samples=(lines, elements), t_request_us=t_request_us)
+    (_, _, _, request_id, t_request_us, cu, cv, hw, rows, cols, lines, elements, nonce) = REQUEST_STRUCT.unpack(buf)
+    return WireRequest(ScanRequest(request_id=request_id, center_tan=(cu, cv), half_width_tan=hw,
+                                   grid=(rows, cols), samples=(lines, elements), t_request_us=t_request_us),
+                       nonce)
 
 
-def encode_frame(scan: Scan, *, stream_id: int = 0, placement_adjusted: bool = False) -> bytes:
+def encode_frame(scan: Scan, *, stream_id: int = 0, placement_adjusted: bool = False, nonce: int = 0) -> bytes:
     """The wire form of a scan: header, samples (little-endian, C order), extra values as JSON.
 
     `stream_id` names the sender's run (a restarted server picks a new one, so
-    receivers can tell a counter reset from a replayed frame).
+    receivers can tell a counter reset from a replayed frame); `nonce` is the
+    one of the request answered (a server may also stamp it with `set_nonce`).
     """
     req = scan.request
     rows, cols = req.grid
@@ -146,6 +181,7 @@ def encode_frame(scan: Scan, *, stream_id: int = 0, placement_adjusted: bool = F
     _check_range("frame_counter", scan.frame_counter, _U64_MAX)
     _check_range("request_id", req.request_id, _U64_MAX)
     _check_range("stream_id", stream_id, _U32_MAX)
+    _check_range("nonce", nonce, _U64_MAX)
     for name, n in (("grid rows", rows), ("grid cols", cols), ("lines", lines), ("elements", elements)):
         _check_range(name, n, _U16_MAX)
     header = FRAME_HEADER.pack(
@@ -153,8 +189,28 @@ def encode_frame(scan: Scan, *, stream_id: int = 0, placement_adjusted: bool = F
         scan.frame_counter, req.request_id, req.t_request_us, scan.t_exposure_us,
         rows, cols, lines, elements, SAMPLE_TYPE_CODES[st], len(extra),
         float(req.center_tan[0]), float(req.center_tan[1]), float(req.half_width_tan),
-        *pos, *quat, clock, payload.nbytes)
+        *pos, *quat, clock, payload.nbytes, nonce)
     return b"".join((header, payload.data, extra))
+
+
+def set_nonce(frame: bytes, nonce: int) -> bytes:
+    """`frame` with its header's nonce field set to `nonce` (FrameError if there is no header to set it in)."""
+    _check_range("nonce", nonce, _U64_MAX)
+    if len(frame) < FRAME_HEADER.size or frame[:4] != FRAME_MAGIC:
+        raise FrameError("header", f"a frame of {len(frame)} bytes has no version {FRAME_FORMAT_VERSION} "
+                                   "header to set a nonce in")
+    view = memoryview(frame)  # one copy of the frame, not two
+    return b"".join((view[:FRAME_NONCE_OFFSET], struct.pack("<Q", nonce), view[FRAME_NONCE_OFFSET + 8:]))
+
+
+def max_frame_len(request: ScanRequest, sample_type: SampleType) -> int:
+    """The most bytes a frame answering `request` with `sample_type` samples may hold.
+
+    A receiver refuses a longer payload before reading any of it.
+    """
+    rows, cols = request.grid
+    lines, elements = request.samples
+    return MAX_HEADER_LEN + rows * cols * lines * elements * sample_type.dtype.itemsize + MAX_EXTRA_LEN
 
 
 def read_header(data: bytes | bytearray | memoryview) -> FrameHeader:
@@ -167,15 +223,17 @@ def read_header(data: bytes | bytearray | memoryview) -> FrameHeader:
         raise FrameError("magic", f"frame magic {bytes(magic)!r}, expected {FRAME_MAGIC!r}")
     if version != FRAME_FORMAT_VERSION:
         raise FrameError("version", f"frame format version {version}, this receiver reads {FRAME_FORMAT_VERSION}")
-    if header_len < FRAME_HEADER.size:
-        raise FrameError("header", f"header length field {header_len} is below the "
-                                   f"{FRAME_HEADER.size} bytes of version {version}")
+    if not FRAME_HEADER.size <= header_len <= MAX_HEADER_LEN:
+        raise FrameError("header", f"header length field {header_len} is outside the "
+                                   f"{FRAME_HEADER.size}..{MAX_HEADER_LEN} bytes of version {version}")
     if len(buf) < header_len:
         raise FrameError("short", f"frame of {len(buf)} bytes is shorter than its {header_len}-byte header")
     f = FRAME_HEADER.unpack_from(buf)
     (_, _, _, flags, stream_id, counter, request_id, t_req, t_exp, rows, cols, lines, elements,
      code, extra_len, cu, cv, hw) = f[:18]
-    pos, quat, clock, samples_len = f[18:21], f[21:25], f[25], f[26]
+    pos, quat, clock, samples_len, nonce = f[18:21], f[21:25], f[25], f[26], f[27]
+    if extra_len > MAX_EXTRA_LEN:
+        raise FrameError("extra", f"extra length field {extra_len} is over the {MAX_EXTRA_LEN} bytes allowed")
     if code not in _CODE_TO_TYPE:
         raise FrameError("sample_type", f"unknown sample type code {code}")
     st = _CODE_TO_TYPE[code]
@@ -197,7 +255,7 @@ def read_header(data: bytes | bytearray | memoryview) -> FrameHeader:
         camera_pos_ned_m=tuple(pos) if flags & FLAG_POSITION_VALID else None,
         camera_q_wxyz=tuple(quat) if flags & FLAG_ATTITUDE_VALID else None,
         pixel_clock_hz=clock if flags & FLAG_PIXEL_CLOCK_VALID else None,
-        samples_len=samples_len, extra_len=extra_len)
+        samples_len=samples_len, extra_len=extra_len, nonce=nonce)
 
 
 def decode(data: bytes | bytearray | memoryview) -> tuple[FrameHeader, Scan]:
@@ -214,7 +272,7 @@ def decode(data: bytes | bytearray | memoryview) -> tuple[FrameHeader, Scan]:
             if not isinstance(parsed, dict):
                 raise ValueError("not an object")
             extra = {str(k): float(v) for k, v in parsed.items()}
-        except (ValueError, TypeError) as exc:
+        except (ValueError, TypeError, OverflowError, RecursionError) as exc:
             raise FrameError("extra", f"extra values are not a JSON object of numbers: {exc}") from None
     request = ScanRequest(request_id=h.request_id, center_tan=h.center_tan, half_width_tan=h.half_width_tan,
                           grid=h.grid, samples=h.samples, t_request_us=h.t_request_us)
@@ -229,27 +287,40 @@ def decode_frame(data: bytes | bytearray | memoryview) -> Scan:
     return decode(data)[1]
 
 
-def encode_info(info: CameraInfo) -> bytes:
-    """The device description as a JSON object (the answer on `.../camera/info`)."""
+def encode_info(info: CameraInfo, *, stream_id: int) -> bytes:
+    """The device description as a JSON object (the answer on `.../camera/info`), naming the
+    camera session (`stream_id`, the one its frames carry)."""
+    _check_range("stream_id", stream_id, _U32_MAX)
     d: dict[str, Any] = asdict(info)
     d["sample_type"] = info.sample_type.value
     d["format_version"] = FRAME_FORMAT_VERSION
+    d["stream_id"] = stream_id
     return json.dumps(d, separators=(",", ":")).encode()
 
 
 def decode_info(data: bytes | bytearray | memoryview) -> CameraInfo:
     """A device description from its JSON form, or FrameError naming what is wrong."""
+    return read_info(data).info
+
+
+def read_info(data: bytes | bytearray | memoryview) -> InfoReply:
+    """A device description and the camera session's stream id from the JSON form, or FrameError."""
+    if len(data) > MAX_EXTRA_LEN:
+        raise FrameError("info", f"camera info of {len(data)} bytes is over the {MAX_EXTRA_LEN} allowed")
     try:
         d = json.loads(bytes(data))
-    except ValueError as exc:
+    except (ValueError, RecursionError) as exc:
         raise FrameError("info", f"camera info is not JSON: {exc}") from None
     if not isinstance(d, dict):
         raise FrameError("info", "camera info is not a JSON object")
     version = d.pop("format_version", None)
     if version != FRAME_FORMAT_VERSION:
         raise FrameError("version", f"camera info format version {version}, this end reads {FRAME_FORMAT_VERSION}")
+    stream_id = d.pop("stream_id", None)
+    if type(stream_id) is not int or not 0 <= stream_id <= _U32_MAX:
+        raise FrameError("info", f"camera info stream_id {stream_id!r} is not an integer in 0..{_U32_MAX}")
     try:
-        return CameraInfo(
+        info = CameraInfo(
             driver=str(d["driver"]), model=str(d["model"]),
             grid=_int_pair(d["grid"]), samples=_int_pair(d["samples"]),
             sample_type=SampleType(d["sample_type"]),
@@ -258,11 +329,20 @@ def decode_info(data: bytes | bytearray | memoryview) -> CameraInfo:
             pixel_clock_hz=None if d.get("pixel_clock_hz") is None else float(d["pixel_clock_hz"]),
             tfv_shape=str(d.get("tfv_shape", "rectangle")),
             flexible_raster=bool(d.get("flexible_raster", True)))
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
+    except (KeyError, TypeError, ValueError, IndexError, OverflowError) as exc:
         raise FrameError("info", f"camera info is missing or has a bad field: {exc!r}") from None
+    if min(*info.grid, *info.samples) < 1 or info.tfv_shape not in ("rectangle", "circle"):
+        raise FrameError("info", f"camera info has grid {info.grid} of {info.samples} samples and field "
+                                 f"of view shape {info.tfv_shape!r}: positive counts and rectangle or circle")
+    sizes = (*info.tfv_half_tan, info.max_sfv_half_tan)
+    if not all(math.isfinite(t) and t > 0.0 for t in sizes):
+        raise FrameError("info", f"camera info fields of view {sizes} must be finite and positive")
+    return InfoReply(info, stream_id)
 
 
 def _int_pair(v: Any) -> tuple[int, int]:
+    if not isinstance(v, (list, tuple)) or len(v) != 2:
+        raise ValueError(f"{v!r} is not a pair")
     a, b = v
     return int(a), int(b)
 

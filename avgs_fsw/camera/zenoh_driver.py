@@ -1,15 +1,19 @@
 """The Zenoh camera driver: scans asked for and answered over Zenoh (the simulated camera).
 
-`scan()` sends the encoded request as the payload of a query on
-`avgs/<vehicle>/camera/scan` and waits for the reply up to the timeout. A
-request reaching outside the field of view is sent as it is: the device
-clips it (and flags the frame as adjusted) or answers with an error. A
-reply is used only if it decodes and answers this very request: same request
-id and request time, the raster asked for, the placement asked for (or one
-flagged as adjusted that lies inside the field of view), the described sample
-type, finite samples and a frame counter that moved forward. Anything else is
-refused, counted by reason in `counters` and logged; `scan()` then returns None.
-The layouts are in docs/icd-zenoh.md.
+`open()` asks `avgs/<vehicle>/camera/info` for the device description and pins
+the camera session that gave it (its stream id and Zenoh session id); two
+sessions answering is an error. `scan()` sends the encoded request, with a
+fresh random nonce, as the payload of a query on `avgs/<vehicle>/camera/scan`
+and reads every reply until the query ends (at the latest at the timeout).
+A reply is used only if it comes from the pinned session and answers this
+very query: the nonce, request id and request time echoed, exposed at or
+after the request's time and not absurdly later, the raster asked for, the
+placement asked for (or one flagged as adjusted inside the field of view),
+the described sample type, finite samples and pose, a frame counter that
+moved forward. Everything else is refused, counted by reason in `counters`
+and logged, and never stops a good reply from being used. A camera server
+that restarted (the pinned session silent, one new session answering) is
+pinned again. The layouts and checks are in docs/icd-zenoh.md.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import secrets
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -35,7 +40,7 @@ from avgs_fsw.camera.driver import (
     ScanRequestError,
     check_request,
 )
-from avgs_fsw.camera.wire import decode, decode_info, encode_request
+from avgs_fsw.camera.wire import FrameHeader, decode, encode_request, max_frame_len, read_info
 from avgs_fsw.core.scan import Scan, ScanRequest
 from avgs_fsw.params import param
 
@@ -64,25 +69,50 @@ def camera_keys(vehicle: str) -> CameraKeys:
 
 def zenoh_config(*, mode: str = "peer", connect: Sequence[str] = (), listen: Sequence[str] = (),
                  scouting: bool = False, shm: bool = False, config_file: str = "") -> zenoh.Config:
-    """A Zenoh session config: peer mode, explicit endpoints, multicast scouting and shm off by default.
+    """A Zenoh session config that keeps to the given endpoints: peer mode, no scouting, shm off by default.
 
-    With `config_file` (JSON5) the file is read first and these settings are
-    applied over it; empty endpoint lists then leave the file's lists alone.
+    Multicast and gossip scouting are off unless `scouting` (gossip would
+    connect the session to any peer a configured one knows of), and the
+    session listens only on `listen`. With `config_file` (JSON5) the file is
+    read first and these settings are applied over it; empty endpoint lists
+    then leave the file's lists alone, but a file that sets no listen
+    endpoints gets none (not Zenoh's implicit one on every interface).
     """
     try:
         cfg = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
         cfg.insert_json5("mode", json.dumps(mode))
         cfg.insert_json5("scouting/multicast/enabled", json.dumps(scouting))
+        cfg.insert_json5("scouting/gossip/enabled", json.dumps(scouting))
         cfg.insert_json5("transport/shared_memory/enabled", json.dumps(shm))
         if connect or not config_file:
             cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
-        if listen or not config_file:
+        if listen or not config_file or (not scouting and _implicit_listen(cfg)):
             cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
         # a restarted peer is found again within about a second
         cfg.insert_json5("connect/retry", "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}")
     except (zenoh.ZError, OSError, ValueError) as exc:
         raise DriverSpecError(f"zenoh config: {exc}") from None
     return cfg
+
+
+def _implicit_listen(cfg: zenoh.Config) -> bool:
+    """Whether the listen endpoints are still Zenoh's defaults (the file named none)."""
+    return bool(cfg.get_json("listen/endpoints") == zenoh.Config().get_json("listen/endpoints"))
+
+
+@dataclass(frozen=True, slots=True)
+class CameraSession:
+    """One run of a camera server: the stream id its frames carry and its Zenoh session id (when known)."""
+
+    stream_id: int
+    zid: str | None
+
+    def __str__(self) -> str:
+        return f"stream 0x{self.stream_id:08x}" + (f" (zenoh {self.zid})" if self.zid else "")
+
+    def sent(self, stream_id: int, zid: str | None) -> bool:
+        """Whether a frame of `stream_id` from Zenoh session `zid` comes from this camera session."""
+        return stream_id == self.stream_id and (zid is None or self.zid is None or zid == self.zid)
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,12 +124,29 @@ class ZenohCameraOptions:
     listen: tuple[str, ...] = param((), doc="endpoints to listen on too (empty: none)")
     vehicle: str = param("lander1", doc="vehicle id: the keys are avgs/<vehicle>/camera/...")
     mode: str = param("peer", choices=("peer", "client"), doc="Zenoh session mode")
-    scouting: bool = param(False, doc="multicast scouting (off: only the given endpoints)")
+    scouting: bool = param(False, doc="multicast and gossip scouting (off: only the given endpoints)")
     shm: bool = param(False, doc="shared-memory transport between processes of one host "
                                  "(faster; leaves /dev/shm/*.zenoh files behind)")
-    config: str = param("", doc="Zenoh JSON5 config file read first; these options override it")
+    config: str = param("", doc="Zenoh JSON5 config file read first (authentication, TLS, access "
+                                "control); these options override it")
     open_timeout_s: float = param(5.0, unit="s", min=0.0, max=3600.0,
                                   doc="how long open() waits for the camera server's description")
+    max_exposure_lag_s: float = param(10.0, unit="s", min=0.0, max=3600.0,
+                                      doc="a frame exposed longer than this after its request's time is "
+                                          "stale (lockstep exposes one cycle after the request, a few "
+                                          "cycles when a request is asked again)")
+
+
+@dataclass(frozen=True, slots=True)
+class _Verdict:
+    """What the checks made of one reply: refused (`reason`), or a frame and the session that sent it."""
+
+    reason: str | None
+    message: str
+    from_pinned: bool
+    header: FrameHeader | None = None
+    scan: Scan | None = None
+    source: CameraSession | None = None
 
 
 class ZenohCameraDriver:
@@ -111,15 +158,17 @@ class ZenohCameraDriver:
         self.options = options or ZenohCameraOptions()
         self.keys = camera_keys(self.options.vehicle)
         self.counters = DriverCounters()
+        self.restarts = 0
+        """How many times a restarted camera server was pinned again."""
         self._session: zenoh.Session | None = None
         self._info: CameraInfo | None = None
-        self._stream_id: int | None = None
+        self._pinned: CameraSession | None = None
         self._last_counter: int | None = None
 
     # -- lifecycle -------------------------------------------------------------------------
 
     def open(self) -> None:
-        """Open the Zenoh session and wait for the server's description on `.../camera/info`."""
+        """Open the Zenoh session, wait for the server's description and pin its camera session."""
         if self._session is not None:
             return
         o = self.options
@@ -130,25 +179,47 @@ class ZenohCameraDriver:
         except zenoh.ZError as exc:
             raise CameraUnavailableError(f"zenoh camera: cannot open a session on {list(o.endpoint)}: {exc}") from None
         try:
-            info = self._fetch_info(session, o.open_timeout_s)
+            info, pinned = self._fetch_info(session, o.open_timeout_s)
         except BaseException:
             session.close()
             raise
-        self._session, self._info = session, info
-        self._stream_id = self._last_counter = None
-        log.info("zenoh camera %s open: %s", self.keys.scan, info.model)
+        self._session, self._info, self._pinned = session, info, pinned
+        self._last_counter = None
+        log.info("zenoh camera %s open: %s, %s", self.keys.scan, info.model, pinned)
 
-    def _fetch_info(self, session: zenoh.Session, wait_s: float) -> CameraInfo:
+    def _query_info(self, session: zenoh.Session, timeout_s: float
+                    ) -> tuple[dict[CameraSession, CameraInfo], list[str]]:
+        """Every description answered on the info key within `timeout_s`, by session; and the unusable ones."""
+        answers: dict[CameraSession, CameraInfo] = {}
+        problems: list[str] = []
+        for reply in session.get(self.keys.info, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE):
+            zid = _replier_zid(reply)
+            if reply.ok is None:
+                if _err_text(reply) != "Timeout":
+                    problems.append(f"zenoh {zid} answered with an error: {_err_text(reply)}")
+                continue
+            try:
+                got = read_info(reply.ok.payload.to_bytes())
+            except FrameError as exc:
+                problems.append(f"zenoh {zid} sent an unusable description: {exc}")
+                continue
+            answers[CameraSession(got.stream_id, zid)] = got.info
+        return answers, problems
+
+    def _fetch_info(self, session: zenoh.Session, wait_s: float) -> tuple[CameraInfo, CameraSession]:
         deadline = time.monotonic() + wait_s
         while True:
             remaining = deadline - time.monotonic()
-            for reply in session.get(self.keys.info, timeout=max(min(remaining, 0.5), 0.05)):
-                if reply.ok is not None:
-                    try:
-                        return decode_info(reply.ok.payload.to_bytes())
-                    except FrameError as exc:
-                        raise CameraUnavailableError(f"zenoh camera: the server on {self.keys.info} "
-                                                     f"sent an unusable description: {exc}") from None
+            answers, problems = self._query_info(session, max(min(remaining, 0.5), 0.05))
+            if problems:
+                raise CameraUnavailableError(f"zenoh camera: on {self.keys.info} {problems[0]}")
+            if len(answers) > 1:
+                raise CameraUnavailableError(
+                    f"zenoh camera: {len(answers)} camera sessions answered on {self.keys.info}: "
+                    f"{', '.join(sorted(str(a) for a in answers))}; one camera server per vehicle")
+            if answers:
+                ((pinned, info),) = answers.items()
+                return info, pinned
             if time.monotonic() >= deadline:
                 raise CameraUnavailableError(
                     f"zenoh camera: no camera server answered on {self.keys.info} via "
@@ -179,6 +250,16 @@ class ZenohCameraDriver:
         return self._info
 
     @property
+    def stream_id(self) -> int | None:
+        """The stream id of the pinned camera session (None before open())."""
+        return None if self._pinned is None else self._pinned.stream_id
+
+    @property
+    def camera_session(self) -> CameraSession | None:
+        """The camera session frames are taken from (None before open())."""
+        return self._pinned
+
+    @property
     def rejected_frames(self) -> int:
         """How many frames were refused since the driver was made."""
         return self.counters.rejected_frames
@@ -186,98 +267,182 @@ class ZenohCameraDriver:
     # -- scanning --------------------------------------------------------------------------
 
     def scan(self, request: ScanRequest, timeout_s: float) -> Scan | None:
-        """Ask the server for one scan; None on timeout, no server, an error reply or a refused frame."""
+        """Ask for one scan; None on timeout, no server, error replies or refused frames only.
+
+        Every reply of the query is read; the frame used is the first that
+        passes every check and comes from the pinned camera session.
+        """
         session = self._session
-        if session is None or self._info is None:
+        if session is None or self._info is None or self._pinned is None:
             raise CameraError("zenoh camera: scan() before open() or after close()")
         check_request(self._info, request, within_fov=False)  # the field of view is the device's call
-        payload = encode_request(request)
-        got_reply = False
+        rid = request.request_id
+        nonce = secrets.randbits(64)
+        payload = encode_request(request, nonce=nonce)
+        limit = max_frame_len(request, self._info.sample_type)
+        deadline = time.monotonic() + timeout_s
+        chosen: Scan | None = None
+        heard_pinned = got_reply = False
+        strangers: list[_Verdict] = []
         try:
             replies = session.get(self.keys.scan, payload=payload, timeout=max(timeout_s, 0.001),
                                   consolidation=zenoh.ConsolidationMode.NONE)
             for reply in replies:
-                got_reply = True
-                if reply.ok is None:
-                    text = _err_text(reply)
-                    if text == "Timeout":
-                        break
-                    self._refuse("error_reply", f"server answered request {request.request_id} "
-                                                f"with an error: {text}")
+                try:
+                    v = self._judge(reply, request, nonce, limit)
+                except Exception as exc:  # noqa: BLE001 - a hostile reply never ends the scan
+                    v = _Verdict("malformed", f"reply to request {rid} could not be checked: {exc!r}", False)
+                if v.reason == "end":
                     continue
-                scan = self._accept(reply.ok.payload.to_bytes(), request)
-                if scan is not None:
-                    self.counters.scans += 1
-                    return scan
+                got_reply = True
+                heard_pinned = heard_pinned or v.from_pinned
+                if v.reason is not None:
+                    self._refuse(v.reason, v.message)
+                elif not v.from_pinned:
+                    strangers.append(v)
+                elif chosen is not None:
+                    self._refuse("duplicate", f"a second frame from {self._pinned} for request {rid}")
+                elif v.scan is not None and v.header is not None:
+                    if self._last_counter is not None and v.header.frame_counter <= self._last_counter:
+                        self._refuse("frame_counter", f"frame counter {v.header.frame_counter} of request {rid} "
+                                                      f"did not move past {self._last_counter}")
+                    else:
+                        chosen, self._last_counter = v.scan, v.header.frame_counter
         except zenoh.ZError as exc:
-            log.warning("zenoh camera: query %d failed: %s", request.request_id, exc)
+            log.warning("zenoh camera: query %d failed: %s", rid, exc)
+        if chosen is None and strangers and not heard_pinned:
+            chosen = self._pin_again(session, strangers, deadline)
+        for v in strangers:
+            self._refuse("foreign_stream", f"frame for request {rid} comes from {v.source}, "
+                                           f"not the pinned camera {self._pinned}")
+        if chosen is not None:
+            self.counters.scans += 1
+            return chosen
         self.counters.timeouts += 1
         if not got_reply:
-            log.warning("zenoh camera: no answer to scan request %d on %s", request.request_id, self.keys.scan)
+            log.warning("zenoh camera: no answer to scan request %d on %s", rid, self.keys.scan)
         else:
-            log.warning("zenoh camera: no usable frame for scan request %d within %.3g s",
-                        request.request_id, timeout_s)
+            log.warning("zenoh camera: no usable frame for scan request %d within %.3g s", rid, timeout_s)
+        return None
+
+    def _pin_again(self, session: zenoh.Session, strangers: list[_Verdict], deadline: float) -> Scan | None:
+        """The pinned session was silent and others sent good frames: if exactly one camera session now
+        answers on the info key, with the same description, and sent one of them, it is the camera server
+        restarted: pin it and return its frame (removed from `strangers`)."""
+        try:
+            answers, problems = self._query_info(session, max(deadline - time.monotonic(), 0.05))
+        except zenoh.ZError as exc:
+            log.warning("zenoh camera: info query failed: %s", exc)
+            return None
+        if problems or len(answers) != 1:
+            log.warning("zenoh camera: frames from %s while %s is silent; %d session(s) describe the camera "
+                        "now%s: not pinned again", ", ".join(str(v.source) for v in strangers), self._pinned,
+                        len(answers), f" ({problems[0]})" if problems else "")
+            return None
+        ((new, info),) = answers.items()
+        if new == self._pinned:
+            return None
+        if info != self._info:
+            log.error("zenoh camera: %s describes a different camera (%s, was %s): not pinned again",
+                      new, info.model, self._info.model if self._info else None)
+            return None
+        for v in strangers:
+            if v.source is not None and v.header is not None and new.sent(v.source.stream_id, v.source.zid):
+                log.warning("zenoh camera: camera server restarted: %s (was %s)", new, self._pinned)
+                self._pinned, self._last_counter = new, v.header.frame_counter
+                self.restarts += 1
+                strangers.remove(v)
+                return v.scan
         return None
 
     def _refuse(self, reason: str, message: str) -> None:
         self.counters.reject(reason, message)
         log.warning("zenoh camera: refused frame (%s): %s", reason, message)
 
-    def _accept(self, data: bytes, request: ScanRequest) -> Scan | None:
-        """The scan in `data` if it answers `request` and checks; None (counted, logged) otherwise."""
-        assert self._info is not None
-        try:
-            header, scan = decode(data)
-        except FrameError as exc:
-            self._refuse(exc.reason, str(exc))
-            return None
+    def _judge(self, reply: zenoh.Reply, request: ScanRequest, nonce: int, limit: int) -> _Verdict:
+        """Every check of one reply but the frame counter's (see the module's docstring)."""
+        assert self._info is not None and self._pinned is not None
+        pinned = self._pinned
+        zid = _replier_zid(reply)
+        by_pinned_zid = zid is not None and zid == pinned.zid
         rid = request.request_id
+        if reply.ok is None:
+            text = _err_text(reply)
+            if text == "Timeout":  # the query's end, as Zenoh says it
+                return _Verdict("end", text, False)
+            return _Verdict("error_reply", f"zenoh {zid} answered request {rid} with an error: {text}",
+                            by_pinned_zid)
+        payload = reply.ok.payload
+        size = len(payload)
+        if size > limit:  # refused from its length: not copied, not decoded
+            return _Verdict("oversize", f"reply of {size} bytes to request {rid} from zenoh {zid} is over the "
+                                        f"{limit} bytes a frame of its raster may hold", by_pinned_zid)
+        try:
+            header, scan = decode(payload.to_bytes())
+        except FrameError as exc:
+            return _Verdict(exc.reason, f"reply to request {rid} from zenoh {zid}: {exc}", by_pinned_zid)
+        from_pinned = pinned.sent(header.stream_id, zid)
+        problem = self._problem(header, scan, request, nonce)
+        if problem is not None:
+            return _Verdict(problem[0], problem[1], from_pinned)
+        return _Verdict(None, "", from_pinned, header, scan, CameraSession(header.stream_id, zid))
+
+    def _problem(self, header: FrameHeader, scan: Scan, request: ScanRequest, nonce: int) -> tuple[str, str] | None:
+        """The reason and message why a decoded frame does not answer `request`, or None."""
+        assert self._info is not None
+        rid = request.request_id
+        if header.nonce != nonce:
+            return "nonce", (f"frame for request {header.request_id} carries nonce {header.nonce:#018x}, "
+                             f"not the one request {rid} was sent with")
         if header.request_id != rid or header.t_request_us != request.t_request_us:
-            self._refuse("request_id", f"frame answers request {header.request_id} "
-                                       f"(t {header.t_request_us} us), not {rid} (t {request.t_request_us} us)")
-            return None
+            return "request_id", (f"frame answers request {header.request_id} (t {header.t_request_us} us), "
+                                  f"not {rid} (t {request.t_request_us} us)")
+        lag_s = (header.t_exposure_us - request.t_request_us) / 1e6
+        if not 0.0 <= lag_s <= self.options.max_exposure_lag_s:
+            return "stale", (f"frame for request {rid} is stale: exposed at {header.t_exposure_us} us, {lag_s:.6g} s "
+                             f"after the request's time (allowed 0 to {self.options.max_exposure_lag_s:g} s)")
         if header.grid != request.grid or header.samples != request.samples:
-            self._refuse("geometry", f"frame for request {rid} has grid {header.grid} of {header.samples} "
-                                     f"samples, asked for {request.grid} of {request.samples}")
-            return None
+            return "geometry", (f"frame for request {rid} has grid {header.grid} of {header.samples} "
+                                f"samples, asked for {request.grid} of {request.samples}")
         same_place = (_close(header.center_tan[0], request.center_tan[0])
                       and _close(header.center_tan[1], request.center_tan[1])
                       and _close(header.half_width_tan, request.half_width_tan))
         if not same_place:
             if not header.placement_adjusted:
-                self._refuse("geometry", f"frame for request {rid} was taken at centre {header.center_tan} "
-                                         f"half-width {header.half_width_tan}, asked for {request.center_tan} "
-                                         f"{request.half_width_tan}, and is not flagged as adjusted")
-                return None
+                return "geometry", (f"frame for request {rid} was taken at centre {header.center_tan} "
+                                    f"half-width {header.half_width_tan}, asked for {request.center_tan} "
+                                    f"{request.half_width_tan}, and is not flagged as adjusted")
             try:
                 check_request(self._info, scan.request)
             except ScanRequestError as exc:
-                self._refuse("geometry", f"adjusted placement of request {rid} is unusable: {exc}")
-                return None
+                return "geometry", f"adjusted placement of request {rid} is unusable: {exc}"
             log.info("zenoh camera: request %d scanned at centre %s half-width %.6g (adjusted by the device)",
                      rid, header.center_tan, header.half_width_tan)
         if header.sample_type != self._info.sample_type:
-            self._refuse("sample_type", f"frame for request {rid} carries {header.sample_type.value} samples, "
-                                        f"the camera described {self._info.sample_type.value}")
-            return None
+            return "sample_type", (f"frame for request {rid} carries {header.sample_type.value} samples, "
+                                   f"the camera described {self._info.sample_type.value}")
         if header.sample_type.dtype.kind == "f" and not bool(np.isfinite(scan.subframes).all()):
-            self._refuse("samples", f"frame for request {rid} holds non-finite samples")
-            return None
-        if self._stream_id is not None and header.stream_id == self._stream_id:
-            assert self._last_counter is not None
-            if header.frame_counter <= self._last_counter:
-                self._refuse("frame_counter", f"frame counter {header.frame_counter} of request {rid} "
-                                              f"did not move past {self._last_counter}")
-                return None
-        elif self._stream_id is not None:
-            log.info("zenoh camera: new frame stream %d (was %d): the server restarted",
-                     header.stream_id, self._stream_id)
-        self._stream_id, self._last_counter = header.stream_id, header.frame_counter
-        return scan
+            return "samples", f"frame for request {rid} holds non-finite samples"
+        pos, q = header.camera_pos_ned_m, header.camera_q_wxyz
+        if (pos is not None and not all(math.isfinite(x) for x in pos)) or (
+                q is not None and not (all(math.isfinite(x) for x in q)
+                                       and abs(math.fsum(x * x for x in q) - 1.0) < 1e-6)):
+            return "pose", f"frame for request {rid} carries camera position {pos} and attitude {q}: " \
+                           "finite values and a unit quaternion needed"
+        clock = header.pixel_clock_hz
+        if clock is not None and not (math.isfinite(clock) and clock > 0.0):
+            return "pose", f"frame for request {rid} carries pixel clock {clock} Hz: finite and positive needed"
+        return None
 
 
 def _close(a: float, b: float) -> bool:
     return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
+
+
+def _replier_zid(reply: zenoh.Reply) -> str | None:
+    """The Zenoh id of the session that sent `reply`, when Zenoh tells it."""
+    rid = reply.replier_id
+    return None if rid is None else str(rid.zid)
 
 
 def _err_text(reply: zenoh.Reply) -> str:
@@ -285,6 +450,7 @@ def _err_text(reply: zenoh.Reply) -> str:
     if err is None:
         return "unknown error"
     try:
-        return err.payload.to_string()
+        text = err.payload.to_string()
     except ValueError:
         return repr(err.payload.to_bytes()[:80])
+    return text if len(text) <= 200 else text[:200] + "..."

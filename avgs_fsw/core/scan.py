@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-SCAN_FORMAT_VERSION = 1
+SCAN_FORMAT_VERSION = 2
 
 
 @dataclass(frozen=True, slots=True)

@@ -61,7 +61,7 @@ def request(rid: int, *, hw: float = 0.2, grid: tuple[int, int] = (3, 3),
 ROGUE = r'''
 import dataclasses, math, struct, sys, threading, time
 import numpy as np, zenoh
-from avgs_fsw.camera.wire import decode_request, encode_frame, encode_info
+from avgs_fsw.camera.wire import FRAME_FORMAT_VERSION, encode_frame, encode_info, read_request, set_nonce
 from avgs_fsw.camera.zenoh_driver import camera_keys, zenoh_config
 from avgs_fsw.core.scan import Scan
 from sim_bridge.camera_server import RampRenderer, synthetic_info
@@ -82,7 +82,7 @@ def frame_for(req):
     if case == 1:
         return b"\x00garbage" * 40
     if case == 2:
-        data = bytearray(good(req)); data[4:6] = struct.pack("<H", 2); return bytes(data)
+        data = bytearray(good(req)); data[4:6] = struct.pack("<H", FRAME_FORMAT_VERSION + 1); return bytes(data)
     if case == 3:
         return good(req)[:-100]
     if case == 4:
@@ -113,19 +113,29 @@ def frame_for(req):
                             stream_id=7, placement_adjusted=True)
     if case == 12:
         return good(dataclasses.replace(req, center_tan=(0.0, 0.0)), placement_adjusted=True)
+    if case == 20:
+        counter[0] += 1
+        return encode_frame(dataclasses.replace(render(req), camera_pos_ned_m=(math.nan, 0.0, -100.0),
+                                                frame_counter=counter[0]), stream_id=7)
+    if case == 21:
+        counter[0] += 1
+        return encode_frame(dataclasses.replace(render(req), camera_q_wxyz=(2.0, 0.0, 0.0, 0.0),
+                                                frame_counter=counter[0]), stream_id=7)
     return good(req)
 
 def on_scan(query):
-    req = decode_request(query.payload.to_bytes())
-    data = frame_for(req)
+    wire = read_request(query.payload.to_bytes())
+    data = frame_for(wire.request)
     if data is None:
         query.reply_err("camera is warming up")
     else:
+        if data.startswith(b"AVGF"):
+            data = set_nonce(data, wire.nonce)
         query.reply(keys.scan, data)
 
 session = zenoh.open(zenoh_config(listen=[endpoint]))
 session.declare_queryable(keys.scan, on_scan)
-session.declare_queryable(keys.info, lambda q: q.reply(keys.info, encode_info(info)))
+session.declare_queryable(keys.info, lambda q: q.reply(keys.info, encode_info(info, stream_id=7)))
 import os
 while os.getppid() == parent:
     time.sleep(0.2)
@@ -150,7 +160,7 @@ def test_frames_that_do_not_check_are_refused_and_counted() -> None:
         assert first is not None and first.frame_counter == 11
         expected = {1: "magic", 2: "version", 3: "size", 4: "request_id", 5: "geometry",
                     6: "sample_type", 7: "error_reply", 8: "frame_counter", 9: "geometry",
-                    10: "samples", 11: "geometry"}
+                    10: "samples", 11: "geometry", 20: "pose", 21: "pose"}
         for case, reason in expected.items():
             before = cam.counters.rejections[reason]
             assert cam.scan(request(100 + case), 2.0) is None, f"case {case} ({reason}) was accepted"

@@ -12,7 +12,10 @@ from hypothesis import strategies as st
 
 from avgs_fsw.camera.driver import CameraInfo, FrameError, SampleType
 from avgs_fsw.camera.wire import (
+    FRAME_FORMAT_VERSION,
     FRAME_HEADER,
+    MAX_EXTRA_LEN,
+    MAX_HEADER_LEN,
     REQUEST_STRUCT,
     decode,
     decode_frame,
@@ -21,7 +24,11 @@ from avgs_fsw.camera.wire import (
     encode_frame,
     encode_info,
     encode_request,
+    max_frame_len,
     read_header,
+    read_info,
+    read_request,
+    set_nonce,
 )
 from avgs_fsw.core.scan import Scan, ScanRequest
 
@@ -61,10 +68,10 @@ def test_frame_round_trip(dtype: str, pose: bool) -> None:
 
 def test_byte_layout_matches_the_icd() -> None:
     scan = make_scan("u16")
-    data = encode_frame(scan, stream_id=5, placement_adjusted=True)
-    assert FRAME_HEADER.size == 160 and REQUEST_STRUCT.size == 64
+    data = encode_frame(scan, stream_id=5, placement_adjusted=True, nonce=0x0123_4567_89AB_CDEF)
+    assert FRAME_HEADER.size == 168 and REQUEST_STRUCT.size == 64 and FRAME_FORMAT_VERSION == 2
     assert data[0:4] == b"AVGF"
-    assert struct.unpack_from("<HHI", data, 4) == (1, 160, 0b1111)
+    assert struct.unpack_from("<HHI", data, 4) == (2, 168, 0b1111)
     assert struct.unpack_from("<IQQqq", data, 12) == (5, 9, 77, 123_456_789, 123_500_000)
     assert struct.unpack_from("<HHHHB", data, 48) == (3, 3, 4, 5, 2)
     assert struct.unpack_from("<ddd", data, 64) == (0.125, -0.25, 0.2)
@@ -73,11 +80,33 @@ def test_byte_layout_matches_the_icd() -> None:
     assert struct.unpack_from("<d", data, 144) == (1e5,)
     n = 3 * 3 * 4 * 5 * 2
     assert struct.unpack_from("<Q", data, 152) == (n,)
+    assert struct.unpack_from("<Q", data, 160) == (0x0123_4567_89AB_CDEF,)
     (extra_len,) = struct.unpack_from("<I", data, 60)
-    assert len(data) == 160 + n + extra_len
-    first = np.frombuffer(data, dtype="<u2", count=5, offset=160)
+    assert len(data) == 168 + n + extra_len
+    first = np.frombuffer(data, dtype="<u2", count=5, offset=168)
     np.testing.assert_array_equal(first, scan.subframes[0, 0, 0, :])
-    assert json.loads(data[160 + n:]) == scan.extra
+    assert json.loads(data[168 + n:]) == scan.extra
+    assert read_header(data).nonce == 0x0123_4567_89AB_CDEF
+
+
+def test_request_layout_matches_the_icd() -> None:
+    req = ScanRequest(9, (0.25, -0.5), 0.125, grid=(3, 2), samples=(10, 20), t_request_us=-7)
+    data = encode_request(req, nonce=2**64 - 2)
+    assert struct.unpack_from("<4sHHQq", data, 0) == (b"AVGQ", 2, 64, 9, -7)
+    assert struct.unpack_from("<dddHHHH", data, 24) == (0.25, -0.5, 0.125, 3, 2, 10, 20)
+    assert struct.unpack_from("<Q", data, 56) == (2**64 - 2,)
+
+
+def test_set_nonce_stamps_a_served_frame() -> None:
+    data = encode_frame(make_scan("f32"), stream_id=3)
+    assert read_header(data).nonce == 0
+    stamped = set_nonce(data, 0xFEED)
+    assert len(stamped) == len(data) and read_header(stamped).nonce == 0xFEED
+    assert stamped[:160] == data[:160] and stamped[168:] == data[168:]
+    with pytest.raises(FrameError, match="header"):
+        set_nonce(b"\x00garbage", 1)
+    with pytest.raises(FrameError, match="range"):
+        set_nonce(data, -1)
 
 
 def _patch(data: bytes, offset: int, fmt: str, *values: object) -> bytes:
@@ -89,8 +118,12 @@ def _patch(data: bytes, offset: int, fmt: str, *values: object) -> bytes:
 @pytest.mark.parametrize(("mangle", "reason"), [
     (lambda d: d[:5], "short"),
     (lambda d: b"XXXX" + d[4:], "magic"),
-    (lambda d: _patch(d, 4, "<H", 2), "version"),
+    (lambda d: _patch(d, 4, "<H", 1), "version"),
+    (lambda d: _patch(d, 4, "<H", 3), "version"),
     (lambda d: _patch(d, 6, "<H", 100), "header"),
+    (lambda d: _patch(d, 6, "<H", 160), "header"),
+    (lambda d: _patch(d, 6, "<H", MAX_HEADER_LEN + 1), "header"),
+    (lambda d: _patch(d, 60, "<I", MAX_EXTRA_LEN + 1), "extra"),
     (lambda d: d[:120], "short"),
     (lambda d: d[:-1], "size"),
     (lambda d: d + b"\x00", "size"),
@@ -107,13 +140,32 @@ def test_bad_frames_are_refused_with_a_reason(mangle, reason) -> None:  # type: 
     assert str(exc.value).startswith(reason)
 
 
-def test_bad_extra_is_refused() -> None:
+def _with_extra(extra: bytes) -> bytes:
     scan = make_scan("u8")
+    data = encode_frame(Scan(scan.request, 1, 0, scan.subframes))
+    return _patch(data, 60, "<I", len(extra)) + extra
+
+
+@pytest.mark.parametrize("extra", [
+    b"[1,2]",
+    b'{"a": "b"}',
+    b'{"a": ' + b"9" * 400 + b"}",  # an integer no float holds
+    b'{"a": ' + b"1" * 5000 + b"}",  # more digits than int() reads
+    b"[" * 5000 + b"]" * 5000,  # nested past the parser's recursion limit
+    b"\xff\xfe",
+])
+def test_bad_extra_is_refused(extra: bytes) -> None:
+    with pytest.raises(FrameError) as exc:
+        decode_frame(_with_extra(extra))
+    assert exc.value.reason == "extra"
+
+
+def test_max_frame_len_bounds_what_a_request_can_be_answered_with() -> None:
+    scan = make_scan("f32")
     data = encode_frame(scan)
-    n = 3 * 3 * 4 * 5
-    bad = data[:160 + n] + b"[1,2]" + b" " * (len(data) - 160 - n - 5)
-    with pytest.raises(FrameError, match="extra"):
-        decode_frame(bad)
+    limit = max_frame_len(scan.request, SampleType.F32)
+    assert len(data) < limit == MAX_HEADER_LEN + 3 * 3 * 4 * 5 * 4 + MAX_EXTRA_LEN
+    assert max_frame_len(scan.request, SampleType.U8) < limit
 
 
 def test_encode_refuses_what_it_cannot_describe() -> None:
@@ -128,9 +180,15 @@ def test_encode_refuses_what_it_cannot_describe() -> None:
 
 def test_request_round_trip_and_refusals() -> None:
     req = ScanRequest(2**40, (-0.1, 0.3), 0.05, grid=(5, 4), samples=(64, 32), t_request_us=-5)
-    data = encode_request(req)
+    data = encode_request(req, nonce=0xDEAD_BEEF_0BAD_F00D)
     assert len(data) == 64 and data[:4] == b"AVGQ"
     assert decode_request(data) == req
+    wire = read_request(data)
+    assert wire.request == req and wire.nonce == 0xDEAD_BEEF_0BAD_F00D
+    with pytest.raises(FrameError, match="range"):
+        encode_request(req, nonce=2**64)
+    with pytest.raises(FrameError, match="version"):
+        decode_request(_patch(data, 4, "<H", 1))
     with pytest.raises(FrameError, match="magic"):
         decode_request(b"AVGF" + data[4:])
     with pytest.raises(FrameError, match="version"):
@@ -145,13 +203,52 @@ def test_info_round_trip() -> None:
     info = CameraInfo(driver="zenoh", model="m", grid=(3, 3), samples=(100, 100), sample_type=SampleType.U16,
                       tfv_half_tan=(0.5, 0.4), max_sfv_half_tan=0.3, pixel_clock_hz=None, tfv_shape="circle",
                       flexible_raster=False)
-    assert decode_info(encode_info(info)) == info
-    d = json.loads(encode_info(info))
-    d["format_version"] = 2
-    with pytest.raises(FrameError, match="version"):
-        decode_info(json.dumps(d).encode())
+    data = encode_info(info, stream_id=0xCAFE_F00D)
+    assert decode_info(data) == info
+    assert read_info(data).stream_id == 0xCAFE_F00D and read_info(data).info == info
+    d = json.loads(data)
+    assert d["stream_id"] == 0xCAFE_F00D and d["format_version"] == 2
+    for key, value, reason in [("format_version", 1, "version"), ("format_version", 3, "version"),
+                               ("stream_id", None, "info"), ("stream_id", -1, "info"),
+                               ("stream_id", 2**32, "info"), ("stream_id", "7", "info"),
+                               ("stream_id", True, "info"), ("grid", 3, "info"), ("grid", [0, 3], "info"),
+                               ("tfv_half_tan", [float("nan"), 0.4], "info"),
+                               ("max_sfv_half_tan", -1.0, "info"), ("tfv_shape", "hexagon", "info"),
+                               ("sample_type", "f64", "info")]:
+        bad = dict(d, **{key: value})
+        if value is None:
+            del bad[key]
+        with pytest.raises(FrameError) as exc:
+            decode_info(json.dumps(bad).encode())
+        assert exc.value.reason == reason, (key, value)
     with pytest.raises(FrameError, match="info"):
-        decode_info(b'{"format_version": 1, "driver": "x"}')
+        decode_info(b'{"format_version": 2, "stream_id": 1, "driver": "x"}')
+    with pytest.raises(FrameError, match="info"):
+        decode_info(b"[" * 5000)
+    with pytest.raises(FrameError, match="info"):
+        decode_info(b" " * (MAX_EXTRA_LEN + 1))
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.binary(max_size=400), cut=st.integers(0, 400), flip=st.integers(0, 10_000))
+def test_no_bytes_raise_anything_but_a_frame_error(data: bytes, cut: int, flip: int) -> None:
+    """Random bytes, and valid payloads cut short or with a byte changed, are refused with a reason."""
+    frame = encode_frame(make_scan("f32", samples=(2, 3)), nonce=5)
+    request = encode_request(make_scan().request, nonce=5)
+    info = encode_info(CameraInfo(driver="zenoh", model="m", grid=(3, 3), samples=(4, 4),
+                                  sample_type=SampleType.F32, tfv_half_tan=(0.5, 0.5), max_sfv_half_tan=0.5),
+                       stream_id=1)
+    candidates = [data, b"AVGF" + data, b"AVGQ" + data, frame[:cut], request[:cut], info[:cut]]
+    for good in (frame, request, info):
+        b = bytearray(good)
+        b[flip % len(b)] ^= 0xFF
+        candidates.append(bytes(b))
+    for c in candidates:
+        for fn in (decode, read_request, read_info):
+            try:
+                fn(c)
+            except FrameError:
+                pass
 
 
 @settings(max_examples=40, deadline=None)
