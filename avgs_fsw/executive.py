@@ -154,6 +154,7 @@ class Executive:
         self._link_lost = False
         self._stop = False
         self._refused_seen = _refused_frames(camera)
+        self._rejections0 = _rejections(camera)
         self._stale_seen_s: float | None = None
         if guidance.nav_filter_tau_s > 0.0:
             link.position_filter = PositionFilter(guidance.nav_filter_tau_s)
@@ -200,6 +201,11 @@ class Executive:
         if state is None:
             return
         t_us = state.t_us
+        if self._next_us is not None and t_us < self._next_us - 2 * self._cycle_us:
+            # the link follows a vehicle clock that went back (a reboot): so do the boundaries
+            self._say(Event(t_us, "link", f"vehicle clock went back to {t_us / _US:.3f} s: cycles follow it"),
+                      severity=Severity.WARNING)
+            self._next_us = None
         if self._next_us is None:
             self._next_us = -(-t_us // self._cycle_us) * self._cycle_us
         if t_us >= self._next_us:
@@ -282,6 +288,7 @@ class Executive:
             self.stats.latencies_ms.append(latency_ms)
         for ev in events:
             self._say(ev)
+        self.link.send_refusals()
         self.link.send_cycle_marker(CycleMarker(cycle=int(k), t_us=int(t_us)))
         self.stats.cycles += 1
         rec = CycleRecord(int(k), int(t_us), self.state.mode.name.lower(), overrun_cycles,
@@ -357,7 +364,14 @@ class Executive:
             "frames_refused": self.stats.frames_refused, "stale_cycles": self.stats.stale_cycles,
             "mode": s.mode.name.lower(), "decisions": s.decisions, "scans_rejected": s.scans_rejected,
             "fallbacks": s.fallbacks,
+            "integrity": self.integrity(),
         }
+
+    def integrity(self) -> dict[str, Any]:
+        """What the flight software refused in this run: the vehicle link's refusals and the camera's."""
+        now = _rejections(self.camera)
+        camera = {k: n - self._rejections0.get(k, 0) for k, n in now.items() if n - self._rejections0.get(k, 0)}
+        return {"link": self.link.integrity(), "camera_refused": camera}
 
 
 def pose_at_exposure(scan: Scan, vehicle: VehicleState, guidance: GuidanceParams,
@@ -382,6 +396,12 @@ def pose_at_exposure(scan: Scan, vehicle: VehicleState, guidance: GuidanceParams
 def _refused_frames(camera: Any) -> int:
     """How many frames a driver has refused so far (its DriverCounters), 0 if it does not count."""
     return int(getattr(getattr(camera, "counters", None), "rejected_frames", 0) or 0)
+
+
+def _rejections(camera: Any) -> dict[str, int]:
+    """A driver's refused frames by reason so far (its DriverCounters), empty if it does not count."""
+    counts = getattr(getattr(camera, "counters", None), "rejections", None) or {}
+    return {str(k): int(v) for k, v in dict(counts).items()}
 
 
 def _jsonable(v: Any) -> Any:

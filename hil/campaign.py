@@ -111,6 +111,9 @@ class CampaignSpec:
     guidance: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     """Extra [guidance] settings per mode (over CAMPAIGN_MODES), e.g. for a study."""
     oracle_margin_m: float = 2.0
+    signing_key_file: str | None = None
+    """The MAVLink signing key both programs of every worker read (None: AVGS_SIGNING_KEY, else unsigned).
+    Not part of the campaign's identity: signing changes no landing."""
 
     def __post_init__(self) -> None:
         if self.runs < 0:
@@ -153,7 +156,8 @@ class CampaignSpec:
     def from_json(cls, d: Mapping[str, Any]) -> CampaignSpec:
         return cls(scenario=d["scenario"], runs=int(d["runs"]), modes=tuple(d["modes"]), seed=int(d["seed"]),
                    overrides=tuple(d.get("overrides", ())), surface_seed=d.get("surface_seed"),
-                   guidance=d.get("guidance", {}), oracle_margin_m=float(d.get("oracle_margin_m", 2.0)))
+                   guidance=d.get("guidance", {}), oracle_margin_m=float(d.get("oracle_margin_m", 2.0)),
+                   signing_key_file=d.get("signing_key_file"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -380,15 +384,16 @@ class WorkerPair:
         zenoh_port = free_port(kind=socket.SOCK_STREAM)
         endpoint = f"tcp/127.0.0.1:{zenoh_port}"
         sets = [a for o in spec.overrides for a in ("--set", o)]
+        keys = ["--signing-key-file", spec.signing_key_file] if spec.signing_key_file else []
         self.sim = _Proc(f"simulator {name}", python_command([
             "sim", "--serve", "--scenario", spec.scenario, *sets, "--mavlink", f"udpin:127.0.0.1:{mav_port}",
-            "--gcs", "none", "--zenoh-listen", endpoint]), log_dir / f"{name}-sim.log")
+            "--gcs", "none", "--zenoh-listen", endpoint, *keys]), log_dir / f"{name}-sim.log")
         self.fsw: _Proc | None = None
         try:
             self.sim.expect("serving", None, start_timeout_s)
             self.fsw = _Proc(f"flight software {name}", python_command([
                 "fsw", "--serve", "--mavlink", f"udpout:127.0.0.1:{mav_port}",
-                "--camera", f"zenoh:endpoint={endpoint},open_timeout_s={start_timeout_s:g}"]),
+                "--camera", f"zenoh:endpoint={endpoint},open_timeout_s={start_timeout_s:g}", *keys]),
                 log_dir / f"{name}-fsw.log")
             self.fsw.expect("serving", None, start_timeout_s)
         except BaseException:

@@ -81,6 +81,13 @@ class SilOptions:
     timeout_s: float = 600.0
     plots: bool = True
     save_scans: bool = True
+    signing_key_file: Path | None = None
+    """The vehicle link's signing key for both programs (None: AVGS_SIGNING_KEY if set, else unsigned)."""
+    gcs_signing_key_file: Path | None = None
+    zenoh_config: Path | None = None
+    """A Zenoh JSON5 config both programs read first (TLS, user/password, access control)."""
+    camera_connect: tuple[str, ...] = ()
+    """More Zenoh endpoints the flight software's camera connects to (a shared mesh; hil.fuzz puts a rogue there)."""
 
 
 def scenario_guidance(scenario: Scenario) -> dict[str, Any]:
@@ -198,12 +205,32 @@ def _last_decision(path: Path) -> str:
     return ""
 
 
-def run_sil(opts: SilOptions, progress: Callable[[str, bool], None] | None = None) -> dict[str, Any]:
-    """Fly one landing with both programs; the summary (also written to the run directory)."""
+def run_sil(opts: SilOptions, progress: Callable[[str, bool], None] | None = None,
+            on_start: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Fly one landing with both programs; the summary (also written to the run directory).
+
+    `on_start`, if given, is called once both programs are started, with the
+    run's ports and directory (`mavlink_port`, `zenoh_endpoint`, `run_dir`).
+    """
     from sim_bridge.scenario import ScenarioError
 
     if opts.seed < 0:
         raise UsageError(f"--seed {opts.seed}: must be non-negative")
+    from avgs_fsw.link.signing import load_signing_key
+    from hil.keys import GCS_SIGNING_KEY_ENV, SIGNING_KEY_ENV
+
+    # a bad key or config file is refused here, in one line, before anything starts
+    signed = load_signing_key(opts.signing_key_file, env=SIGNING_KEY_ENV) is not None
+    gcs_signed = load_signing_key(opts.gcs_signing_key_file, env=GCS_SIGNING_KEY_ENV) is not None
+    key_args = ["--signing-key-file", str(opts.signing_key_file)] if opts.signing_key_file else []
+    gcs_key_args = ["--gcs-signing-key-file", str(opts.gcs_signing_key_file)] if opts.gcs_signing_key_file else []
+    zenoh_args: list[str] = []
+    camera_config = ""
+    if opts.zenoh_config is not None:
+        if not opts.zenoh_config.is_file():
+            raise UsageError(f"--zenoh-config {opts.zenoh_config}: no such file")
+        zenoh_args = ["--zenoh-config", str(opts.zenoh_config)]
+        camera_config = f",config={opts.zenoh_config}"
     from avgs_fsw.params import parse_overrides
 
     try:
@@ -236,12 +263,13 @@ def run_sil(opts: SilOptions, progress: Callable[[str, bool], None] | None = Non
         "--zenoh-listen", endpoint, "--tlog", str(out / "flight.tlog"), "--result", str(out / "sim.json"),
         "--lockstep" if opts.lockstep else "--realtime",
         *(["--scans", str(out / "scans")] if opts.save_scans else []),
-        *[a for o in opts.overrides for a in ("--set", o)],
+        *[a for o in opts.overrides for a in ("--set", o)], *key_args, *gcs_key_args, *zenoh_args,
     ])
     fsw_argv = python_command([
         "fsw", "--mavlink", f"udpout:127.0.0.1:{mav_port}",
-        "--camera", f"zenoh:endpoint={endpoint},open_timeout_s={opts.timeout_s:g}",
-        "--config", str(fsw_toml), "--events", str(out / "events.jsonl"),
+        "--camera", f"zenoh:endpoint={','.join((endpoint, *opts.camera_connect))},"
+                    f"open_timeout_s={opts.timeout_s:g}{camera_config}",
+        "--config", str(fsw_toml), "--events", str(out / "events.jsonl"), *key_args,
     ])
     wall0 = time.perf_counter()
     failure: str | None = None
@@ -250,6 +278,8 @@ def run_sil(opts: SilOptions, progress: Callable[[str, bool], None] | None = Non
     with Supervisor() as sup:
         sim = sup.start("simulator", sim_argv, out / "sim.log")
         fsw = sup.start("flight software", fsw_argv, out / "fsw.log")
+        if on_start is not None:
+            on_start({"mavlink_port": mav_port, "zenoh_endpoint": endpoint, "run_dir": str(out)})
         offset = 0
         deadline = time.monotonic() + opts.timeout_s
         while True:
@@ -283,6 +313,7 @@ def run_sil(opts: SilOptions, progress: Callable[[str, bool], None] | None = Non
                 sim_rc = sim.popen.wait(timeout=30.0)
     wall = time.perf_counter() - wall0
     summary = _summary(out, opts, wall, failure)
+    summary["integrity"] = integrity_block(out, signed, gcs_signed)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     if opts.plots:  # also for a failed run: the pictures show what was recorded
         try:
@@ -295,6 +326,56 @@ def run_sil(opts: SilOptions, progress: Callable[[str, bool], None] | None = Non
     if failure is not None:
         raise RunFailed(f"{failure} (run directory {out})")
     return summary
+
+
+#: Counters of an integrity record that are foreign traffic when not zero (besides every `refused` table).
+FOREIGN_COUNTERS = ("foreign_peers", "peers_refused", "stale_markers", "bad_requests", "dropped_queries")
+
+
+def _refusals(tree: Any, path: str, out: dict[str, int]) -> None:
+    """Every non-zero refusal in an integrity record, flattened to `where.reason` keys."""
+    if not isinstance(tree, Mapping):
+        return
+    for key, value in tree.items():
+        where = f"{path}.{key}" if path else str(key)
+        if key == "refused" and isinstance(value, Mapping):
+            for reason, n in value.items():
+                if isinstance(n, int) and n > 0:
+                    out[f"{path}.{reason}" if path else str(reason)] = n
+        elif key in FOREIGN_COUNTERS and isinstance(value, int) and value > 0:
+            out[where] = value
+        elif isinstance(value, Mapping):
+            _refusals(value, where, out)
+
+
+def integrity_block(out: Path, signed: bool, gcs_signed: bool) -> dict[str, Any]:
+    """summary.json's `integrity`: signing on or off, what each side refused, and whether the run was disturbed.
+
+    A run is disturbed when anything foreign reached it: refused MAVLink packets
+    on either side, frames the camera driver refused, bad or surplus camera
+    queries. Its landing may then differ from the undisturbed one.
+    """
+    try:
+        sim = json.loads((out / "sim.json").read_text())
+    except (FileNotFoundError, ValueError):
+        sim = {}
+    stop = next((e for e in reversed(_read_events(out / "events.jsonl")) if e.get("kind") == "stop"), {})
+    sim_side = sim.get("integrity") or {}
+    fsw_side = stop.get("integrity") or {}
+    disturbances: dict[str, int] = {}
+    _refusals(sim_side, "vehicle", disturbances)
+    _refusals({"link": fsw_side.get("link") or {}}, "flight_software", disturbances)
+    for reason, n in (fsw_side.get("camera_refused") or {}).items():
+        if n:
+            disturbances[f"flight_software.camera.{reason}"] = int(n)
+    # scan queries the camera served beyond those the flight software made (each cycle's one, answered or not)
+    queries = (sim_side.get("camera") or {}).get("queries")
+    own = (stop.get("scans") or 0) + (stop.get("scans_missing") or 0)
+    foreign_queries = max(0, int(queries) - int(own)) if queries is not None and stop else 0
+    if foreign_queries:
+        disturbances["vehicle.camera.foreign_queries"] = foreign_queries
+    return {"signing": signed, "gcs_signing": gcs_signed, "vehicle": sim_side, "flight_software": fsw_side,
+            "foreign_queries": foreign_queries, "disturbed": bool(disturbances), "disturbances": disturbances}
 
 
 def _died(child: Child, rc: int) -> str:

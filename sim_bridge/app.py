@@ -70,7 +70,7 @@ from sim_bridge.lander import (
     state_on_contour,
     to_vehicle_state,
 )
-from sim_bridge.link.mavlink_vehicle import VehicleLink
+from sim_bridge.link.mavlink_vehicle import VehicleLink, VehicleLinkParams
 from sim_bridge.scenario import Scenario, Start, draw_start
 from sim_bridge.surface.cache import cached_radiance, cached_surface
 from sim_bridge.surface.model import Surface
@@ -87,6 +87,17 @@ def streams(seed: int) -> dict[str, np.random.Generator]:
     """One generator per stream, all from the run seed."""
     children = np.random.SeedSequence(seed).spawn(len(STREAMS))
     return {name: np.random.default_rng(s) for name, s in zip(STREAMS, children, strict=True)}
+
+
+def exposure_rng(seed: int, t_exposure_us: int) -> np.random.Generator:
+    """The camera's noise for the exposure at `t_exposure_us` of the run with `seed`.
+
+    It depends on the run seed and the exposure time only, never on how many
+    queries came before: a foreign query cannot use up or shift the noise of
+    the flight software's own scans (docs/security.md, lockstep integrity).
+    """
+    camera = STREAMS.index("camera")
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(camera, max(0, int(t_exposure_us)))))
 
 
 def unguided_offset_ne_m(scenario: Scenario, start: Start) -> tuple[float, float]:
@@ -270,8 +281,9 @@ class World:
             s = self.lander.state
             q = self.camera_q(s.q_wxyz)
             self.frame_counter += 1
-            scan = take_scan(request, s.pos_ned_m, q, self.scene, self.scenario.camera, self.rng["camera"],
-                             frame_counter=self.frame_counter, t_exposure_us=int(s.t_us))
+            t_us = int(s.t_us)
+            scan = take_scan(request, s.pos_ned_m, q, self.scene, self.scenario.camera,
+                             exposure_rng(self.seed, t_us), frame_counter=self.frame_counter, t_exposure_us=t_us)
         if not self.report_pose:
             # A real dissector does not know its pose: the flight software takes it from navigation.
             scan = dataclasses.replace(scan, camera_pos_ned_m=None, camera_q_wxyz=None)
@@ -290,6 +302,8 @@ class SimOptions:
     gcs_url: str | None
     zenoh_listen: tuple[str, ...]
     vehicle_id: str = "lander1"
+    zenoh_config: str = ""
+    """A Zenoh JSON5 config file the camera server reads first (empty: none)."""
     lockstep: bool = True
     tlog_path: Path | None = None
     result_path: Path | None = None
@@ -299,6 +313,19 @@ class SimOptions:
     """After the last cycle: keep routing this long (wall) so the last messages reach the ground station."""
     landed_cycles: int = 1
     """Cycles run on the ground after touchdown, so the flight software sees it."""
+    signing_key: bytes | None = None
+    """MAVLink 2 signing key of the flight-software link (None: unsigned)."""
+    gcs_signing_key: bytes | None = None
+    """Signing key of the ground-station link (None: unsigned)."""
+    gcs_steering: bool = False
+    """Take bias setpoints from the ground-station link too (off: only the flight software steers)."""
+
+
+def open_vehicle_link(opts: SimOptions, tlog_path: Path | None) -> VehicleLink:
+    """The vehicle's MAVLink link for one run, with the options' keys and steering policy."""
+    params = dataclasses.replace(VehicleLinkParams(), gcs_steering=opts.gcs_steering)
+    return VehicleLink(opts.mavlink_url, opts.gcs_url, params=params, tlog_path=tlog_path,
+                       signing_key=opts.signing_key, gcs_signing_key=opts.gcs_signing_key)
 
 
 @dataclass
@@ -328,9 +355,9 @@ def run_sim(world: World, opts: SimOptions, progress: Callable[[dict[str, Any]],
     render: Callable[[ScanRequest], Scan] = world.render
     if opts.scans_dir is not None:
         render = _saving(world.render, opts.scans_dir)
-    server = CameraServer(render, info, CameraServerOptions(vehicle=opts.vehicle_id,
+    server = CameraServer(render, info, CameraServerOptions(vehicle=opts.vehicle_id, config=opts.zenoh_config,
                                                             listen=opts.zenoh_listen))
-    link = VehicleLink(opts.mavlink_url, opts.gcs_url, tlog_path=opts.tlog_path)
+    link = open_vehicle_link(opts, opts.tlog_path)
     try:
         server.start(threaded=not opts.lockstep)
         record = fly(world, link, server, opts, stop, progress, wall0)
@@ -360,6 +387,7 @@ def fly(world: World, link: VehicleLink, server: CameraServer, opts: SimOptions,
     stats = SimStats()
     wall0 = time.perf_counter() if wall0 is None else wall0
     served0, bad0 = server.frames_served, server.bad_requests
+    camera0 = server.counts()
     reason = "touchdown"
     # Wait for the flight software to be there (its heartbeat), serving the camera meanwhile.
     deadline = time.monotonic() + sc.run.connect_timeout_s
@@ -421,7 +449,14 @@ def fly(world: World, link: VehicleLink, server: CameraServer, opts: SimOptions,
     record = _record(world, report, stats, reason, server, link)
     record["frames_served"] = server.frames_served - served0
     record["bad_requests"] = server.bad_requests - bad0
+    record["integrity"] = _integrity(link, server, camera0)
     return record
+
+
+def _integrity(link: VehicleLink, server: CameraServer, camera0: dict[str, int]) -> dict[str, Any]:
+    """What foreign or refused traffic the simulator saw in this run (summary.json's `integrity`)."""
+    camera = {k: v - camera0.get(k, 0) for k, v in server.counts().items()}
+    return {"vehicle_link": link.integrity(), "camera": camera}
 
 
 def _integrate(world: World, link: VehicleLink, server: CameraServer, t_end_s: float, opts: SimOptions,
@@ -565,7 +600,7 @@ def serve_sim(scenario_source: str, overrides: list[str], opts: SimOptions, *, r
     stop = _Stop()
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    server = CameraServer(_refuse_render, info, CameraServerOptions(vehicle=opts.vehicle_id,
+    server = CameraServer(_refuse_render, info, CameraServerOptions(vehicle=opts.vehicle_id, config=opts.zenoh_config,
                                                                     listen=opts.zenoh_listen))
     server.start(threaded=False)
     try:
@@ -629,7 +664,7 @@ def _serve_one(req: dict[str, Any], scenario_for: Callable[[str, list[str]], Sce
         render = _saving(world.render, Path(req["scans"]))
     tlog = Path(req["tlog"]) if req.get("tlog") else None
     run_opts = dataclasses.replace(opts, tlog_path=tlog, result_path=None, scans_dir=None)
-    link = VehicleLink(opts.mavlink_url, opts.gcs_url, tlog_path=tlog)
+    link = open_vehicle_link(opts, tlog)
     try:
         server.render = render
         reply({"id": rid, "status": "ready", "setup_s": time.perf_counter() - wall0})

@@ -27,6 +27,7 @@ from hil.campaign import (
     run_campaign,
 )
 from hil.errors import UsageError
+from hil.keys import add_signing_arguments, signing_keys
 
 
 def register(sub: Any) -> None:
@@ -56,6 +57,7 @@ def register(sub: Any) -> None:
     p.add_argument("--keep-logs", action="store_true",
                    help="keep each run's telemetry log, events and records under runs/ (large)")
     p.add_argument("--chunk", type=int, default=None, help="runs per Dask task (with --cluster)")
+    add_signing_arguments(p, gcs=False)
     p.add_argument("--no-report", action="store_true", help="do not write the HTML report at the end")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -109,7 +111,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--workers {args.workers}: must be at least 1")
     spec = CampaignSpec(scenario=args.scenario, runs=args.runs, modes=modes, seed=args.seed,
                         overrides=tuple(args.overrides), surface_seed=surface_seed,
-                        guidance=_parse_guidance(args.guidance), oracle_margin_m=args.oracle_margin)
+                        guidance=_parse_guidance(args.guidance), oracle_margin_m=args.oracle_margin,
+                        signing_key_file=str(args.signing_key_file.resolve()) if args.signing_key_file else None)
+    signing_keys(args)  # a bad key file is refused before any worker starts
     out = args.out or default_out(spec)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "command.txt", "a", encoding="utf-8") as f:

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from avgs_fsw.app import load_config, run_fsw
-from hil.errors import UsageError
+from hil.keys import add_signing_arguments, signing_keys
 
 
 def register(sub: Any) -> None:
@@ -20,7 +20,7 @@ def register(sub: Any) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="TABLE.KEY=VALUE",
                    help="override one configuration value (repeatable)")
     p.add_argument("--events", type=Path, default=None, help="append events (JSON lines) to this file")
-    p.add_argument("--signing-key", default=None, metavar="HEX", help="MAVLink 2 signing key (64 hex digits)")
+    add_signing_arguments(p, gcs=False)
     p.add_argument("--max-wall-s", type=float, default=None, help="stop after this much wall time")
     p.add_argument("--serve", action="store_true",
                    help="fly one landing per request read from stdin (JSON lines), answering on stdout, "
@@ -29,14 +29,7 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    key = None
-    if args.signing_key is not None:
-        try:
-            key = bytes.fromhex(args.signing_key)
-        except ValueError:
-            raise UsageError("--signing-key: expected 64 hexadecimal digits") from None
-        if len(key) != 32:
-            raise UsageError(f"--signing-key: expected 32 bytes, got {len(key)}")
+    key, _ = signing_keys(args)
     config = load_config(args.config, args.overrides)
     if args.serve:
         from avgs_fsw.app import serve_fsw

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from hil.keys import add_signing_arguments, signing_keys
 from hil.sil import MODES, Progress, SilOptions, default_run_dir, run_sil
 
 
@@ -26,16 +27,22 @@ def register(sub: Any) -> None:
                    help="where the simulator routes MAVLink for a ground station ('none': nowhere)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="TABLE.KEY=VALUE",
                    help="override a scenario value (repeatable); guidance.KEY also overrides the mode's setting")
+    add_signing_arguments(p, gcs=True)
+    p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
+                   help="Zenoh JSON5 config both programs read first (TLS, user/password; docs/security.md)")
     p.add_argument("--no-plots", action="store_true", help="skip the pictures")
     p.add_argument("--timeout", type=float, default=600.0, help="give up after this many wall seconds")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    signing_keys(args)  # a bad key is one line before anything is said or started
     out = args.out or default_run_dir(args.scenario, args.seed, args.mode)
     opts = SilOptions(scenario=args.scenario, seed=args.seed, mode=args.mode, lockstep=args.lockstep,
                       out=out, gcs_url=None if args.gcs.lower() == "none" else args.gcs,
-                      overrides=tuple(args.overrides), timeout_s=args.timeout, plots=not args.no_plots)
+                      overrides=tuple(args.overrides), timeout_s=args.timeout, plots=not args.no_plots,
+                      signing_key_file=args.signing_key_file, gcs_signing_key_file=args.gcs_signing_key_file,
+                      zenoh_config=args.zenoh_config)
     bar = Progress()
     bar.update(f"{args.mode} landing on {args.scenario}, seed {args.seed}: starting (run directory {out})", True)
     summary = run_sil(opts, progress=bar.update)
@@ -46,5 +53,8 @@ def run(args: argparse.Namespace) -> int:
     print(json.dumps({k: summary[k] for k in ("scenario", "seed", "mode", "verdict", "reasons", "touchdown",
                                               "propellant_used_kg", "cycles", "missed_cycles", "sim_time_s",
                                               "wall_time_s")}, indent=1))
+    integrity = summary.get("integrity") or {}
+    if integrity.get("disturbed"):
+        bar.update(f"this run was disturbed by foreign traffic: {integrity.get('disturbances')}", True)
     print(f"run directory: {out}")
     return 0

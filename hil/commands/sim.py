@@ -10,6 +10,7 @@ from typing import Any
 
 from avgs_fsw.params import parse_overrides
 from hil.errors import UsageError
+from hil.keys import add_signing_arguments, signing_keys
 from sim_bridge.app import SimOptions, World, run_sim
 from sim_bridge.scenario import load_scenario, shipped_names
 
@@ -27,6 +28,8 @@ def register(sub: Any) -> None:
     p.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT",
                    help="Zenoh endpoint for the camera server (default tcp/127.0.0.1:7447)")
     p.add_argument("--vehicle-id", default="lander1", help="vehicle id in the Zenoh keys")
+    p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
+                   help="Zenoh JSON5 config read first (TLS, user/password, access control; docs/security.md)")
     pace = p.add_mutually_exclusive_group()
     pace.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
                       help="wait for the flight software at every cycle (default)")
@@ -41,6 +44,10 @@ def register(sub: Any) -> None:
                    help="put the true camera pose in every frame (a camera that knows its pose)")
     p.add_argument("--surface-seed", type=int, default=None,
                    help="build the surface from this seed instead of the run seed (one surface, many starts)")
+    add_signing_arguments(p, gcs=True)
+    p.add_argument("--gcs-steering", action="store_true",
+                   help="accept bias setpoints from the ground-station link too (off: only the flight software "
+                        "steers the vehicle)")
     p.add_argument("--serve", action="store_true",
                    help="fly one landing per request read from stdin (JSON lines), answering on stdout, "
                         "keeping the process, its camera server and its surfaces between landings "
@@ -49,6 +56,7 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    key, gcs_key = signing_keys(args)  # a bad key file is refused before anything opens
     overrides = parse_overrides(args.overrides)
     scenario = load_scenario(args.scenario, overrides)
     if args.seed < 0:
@@ -56,19 +64,27 @@ def run(args: argparse.Namespace) -> int:
     if args.surface_seed is not None and args.surface_seed < 0:
         raise UsageError(f"--surface-seed {args.surface_seed}: must be non-negative")
     gcs = None if args.gcs.lower() == "none" else args.gcs
+    zenoh_config = ""
+    if args.zenoh_config is not None:
+        if not args.zenoh_config.is_file():
+            raise UsageError(f"--zenoh-config {args.zenoh_config}: no such file")
+        zenoh_config = str(args.zenoh_config)
     if args.serve:
         from sim_bridge.app import serve_sim
 
         serve_opts = SimOptions(mavlink_url=args.mavlink, gcs_url=gcs,
                                 zenoh_listen=tuple(args.zenoh_listen or ["tcp/127.0.0.1:7447"]),
-                                vehicle_id=args.vehicle_id, lockstep=True,
-                                linger_s=0.2 if gcs is not None else 0.0)
+                                vehicle_id=args.vehicle_id, lockstep=True, zenoh_config=zenoh_config,
+                                linger_s=0.2 if gcs is not None else 0.0, signing_key=key,
+                                gcs_signing_key=gcs_key, gcs_steering=args.gcs_steering)
         return serve_sim(args.scenario, list(args.overrides), serve_opts, report_pose=args.report_pose)
     world = World(scenario, args.seed, report_pose=args.report_pose, surface_seed=args.surface_seed)
     opts = SimOptions(mavlink_url=args.mavlink, gcs_url=gcs,
                       zenoh_listen=tuple(args.zenoh_listen or ["tcp/127.0.0.1:7447"]),
                       vehicle_id=args.vehicle_id, lockstep=args.lockstep, tlog_path=args.tlog,
-                      result_path=args.result, scans_dir=args.scans)
+                      zenoh_config=zenoh_config,
+                      result_path=args.result, scans_dir=args.scans, signing_key=key,
+                      gcs_signing_key=gcs_key, gcs_steering=args.gcs_steering)
 
     def progress(p: dict[str, Any]) -> None:
         print(json.dumps({"progress": p}), file=sys.stderr, flush=True)

@@ -557,11 +557,11 @@ def test_bad_frames_are_refused_counted_and_never_steer(landing_programs: Any, t
     assert any("version" in t for t in by_camera), by_camera
     assert any("length" in t or "bytes" in t for t in by_camera), by_camera
     assert any("grid" in t for t in by_camera), by_camera
-    assert any("late" in t for t in by_guidance), by_guidance
+    assert any("stale" in t for t in by_camera), by_camera  # exposed before its request: the driver refuses it
     stop = events[-1]
     assert stop["kind"] == "stop"
     assert stop["frames_refused"] == len(by_camera) >= 3
-    assert stop["scans_rejected"] == len(by_guidance) >= 1
+    assert stop["scans_rejected"] == len(by_guidance)  # the camera refuses the late frame before the guidance sees it
     assert stop["decisions"] == 0 and stop["stale_cycles"] == 0
     assert not any(e.get("event") == "decision" for e in events)
     # Nothing steered on them: no landing target, no bias but zero, no scores.
