@@ -35,6 +35,8 @@ def register(sub: Any) -> None:
     land.add_argument("--rate", type=float, default=5000.0, help="datagrams per second per endpoint")
     land.add_argument("--rogue-queries", type=int, default=20, help="scan queries the rogue camera sends")
     land.add_argument("--no-reference", action="store_true", help="do not fly the undisturbed landing")
+    land.add_argument("--set", dest="overrides", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                      help="override a scenario value (repeatable)")
     land.add_argument("--out", type=Path, default=Path("runs/fuzz"), help="where both run directories go")
     add_signing_arguments(land, gcs=False)
     link = which.add_parser("link", help="datagrams straight at both link endpoints, no landing")
@@ -57,7 +59,8 @@ def run(args: argparse.Namespace) -> int:
         plan = FuzzPlan(framed=args.framed, random_bytes=args.random_bytes, rate_per_s=args.rate,
                         rogue_queries=args.rogue_queries, seed=args.fuzz_seed)
         result = fuzz_landing(args.out, scenario=args.scenario, seed=args.seed, mode=args.mode, plan=plan,
-                              signing_key_file=args.signing_key_file, reference=not args.no_reference)
+                              signing_key_file=args.signing_key_file, reference=not args.no_reference,
+                              overrides=tuple(args.overrides))
         print(json.dumps(result, indent=1, default=str))
         if "identical" in result:
             print(f"touchdown {'identical to' if result['identical'] else 'DIFFERENT from'} the undisturbed "
