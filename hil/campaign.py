@@ -114,6 +114,9 @@ class CampaignSpec:
     signing_key_file: str | None = None
     """The MAVLink signing key both programs of every worker read (None: AVGS_SIGNING_KEY, else unsigned).
     Not part of the campaign's identity: signing changes no landing."""
+    camera: str | None = None
+    """The flight software's camera driver of every run, DRIVER[:options] (None: the scenario's [camera]
+    driver, else the simulated camera over Zenoh). Part of the identity when given."""
 
     def __post_init__(self) -> None:
         if self.runs < 0:
@@ -145,7 +148,7 @@ class CampaignSpec:
         return {"scenario": self.scenario, "seed": self.seed, "overrides": list(self.overrides),
                 "surface_seed": self.surface_seed if self.surface_seed is not None else self.seed,
                 "guidance": {m: dict(self.guidance.get(m, {})) for m in sorted(self.guidance)},
-                "oracle_margin_m": self.oracle_margin_m}
+                "oracle_margin_m": self.oracle_margin_m, **({"camera": self.camera} if self.camera else {})}
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
@@ -157,7 +160,7 @@ class CampaignSpec:
         return cls(scenario=d["scenario"], runs=int(d["runs"]), modes=tuple(d["modes"]), seed=int(d["seed"]),
                    overrides=tuple(d.get("overrides", ())), surface_seed=d.get("surface_seed"),
                    guidance=d.get("guidance", {}), oracle_margin_m=float(d.get("oracle_margin_m", 2.0)),
-                   signing_key_file=d.get("signing_key_file"))
+                   signing_key_file=d.get("signing_key_file"), camera=d.get("camera"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -385,6 +388,9 @@ class WorkerPair:
         endpoint = f"tcp/127.0.0.1:{zenoh_port}"
         sets = [a for o in spec.overrides for a in ("--set", o)]
         keys = ["--signing-key-file", spec.signing_key_file] if spec.signing_key_file else []
+        camera = spec.camera or load_spec_scenario(spec).camera_driver or "zenoh"
+        if camera.partition(":")[0].strip() == "zenoh":  # the simulated camera, on this pair's endpoint
+            camera = f"zenoh:endpoint={endpoint},open_timeout_s={start_timeout_s:g}"
         self.sim = _Proc(f"simulator {name}", python_command([
             "sim", "--serve", "--scenario", spec.scenario, *sets, "--mavlink", f"udpin:127.0.0.1:{mav_port}",
             "--gcs", "none", "--zenoh-listen", endpoint, *keys]), log_dir / f"{name}-sim.log")
@@ -393,7 +399,7 @@ class WorkerPair:
             self.sim.expect("serving", None, start_timeout_s)
             self.fsw = _Proc(f"flight software {name}", python_command([
                 "fsw", "--serve", "--mavlink", f"udpout:127.0.0.1:{mav_port}",
-                "--camera", f"zenoh:endpoint={endpoint},open_timeout_s={start_timeout_s:g}", *keys]),
+                "--camera", camera, *keys]),
                 log_dir / f"{name}-fsw.log")
             self.fsw.expect("serving", None, start_timeout_s)
         except BaseException:

@@ -12,7 +12,9 @@ path is read as a file. Tables (every key optional unless marked):
     [lander]     sim_bridge.lander.LanderParams
     [hazard]     sim_bridge.surface.hazard.HazardParams (also the touchdown limits)
     [touchdown]  sim_bridge.lander.TouchdownLimits
-    [camera]     sim_bridge.camera.params.CameraParams
+    [camera]     sim_bridge.camera.params.CameraParams, and `driver`: the flight
+                 software's camera driver as DRIVER[:options] (default: this
+                 simulated camera over Zenoh; see docs/camera-drivers.md)
     [gimbal]     sim_bridge.camera.params.GimbalParams
     [navigation] sim_bridge.lander.NavParams
     [run]        cycle period, state rate, limits
@@ -127,6 +129,8 @@ class Scenario:
     navigation: NavParams
     run: RunParams
     guidance: Mapping[str, Any] = field(default_factory=dict)
+    camera_driver: str = ""
+    """The flight software's camera driver, `DRIVER[:options]` ([camera] driver; empty: the simulated camera)."""
 
     def to_mapping(self) -> dict[str, Any]:
         """The resolved scenario as plain data (what a run directory records)."""
@@ -142,7 +146,7 @@ class Scenario:
             "lander": to_mapping(self.lander),
             "hazard": to_mapping(self.hazard),
             "touchdown": to_mapping(self.touchdown),
-            "camera": to_mapping(self.camera),
+            "camera": {**to_mapping(self.camera), **({"driver": self.camera_driver} if self.camera_driver else {})},
             "gimbal": to_mapping(self.gimbal),
             "navigation": to_mapping(self.navigation),
             "run": to_mapping(self.run),
@@ -200,6 +204,10 @@ def scenario_from_mapping(data: Mapping[str, Any], source: str) -> Scenario:
             raise ScenarioError(f"{source}: surface.seed: expected a non-negative integer, got {surface_seed}")
     if preset is None:
         raise ScenarioError(f"{source}: [surface] needs a preset (one of {', '.join(PRESETS)})")
+    camera_table = data.get("camera", {})
+    camera_driver = camera_table.get("driver", "") if isinstance(camera_table, Mapping) else ""
+    if not isinstance(camera_driver, str):
+        raise ScenarioError(f"{source}: camera.driver: expected a string DRIVER[:options], got {camera_driver!r}")
     try:
         surface_params = preset_params(str(preset), surface)
         tables: dict[str, Any] = {}
@@ -207,6 +215,8 @@ def scenario_from_mapping(data: Mapping[str, Any], source: str) -> Scenario:
             raw = data.get(key, {})
             if key == "initial":
                 raw = _ranges(raw)
+            if key == "camera" and isinstance(raw, Mapping):
+                raw = {k: v for k, v in raw.items() if k != "driver"}
             tables[key] = from_mapping(cls, raw, where=key)
     except (ParamError, SimError) as exc:
         raise ScenarioError(f"{source}: {exc}") from None
@@ -225,6 +235,7 @@ def scenario_from_mapping(data: Mapping[str, Any], source: str) -> Scenario:
         surface_params=surface_params,
         surface_seed=surface_seed,
         guidance=dict(guidance),
+        camera_driver=camera_driver.strip(),
         **tables,
     )
 

@@ -38,6 +38,15 @@ class ScanRequestError(CameraError, ValueError):
     """The device can never serve this request (outside the field of view, wrong raster)."""
 
 
+class ContractError(CameraError):
+    """A driver breaks a clause of the driver contract (avgs_fsw.camera.contract); `clause` names it."""
+
+    def __init__(self, driver: str, clause: str, detail: str) -> None:
+        super().__init__(f"camera driver {driver} fails the contract clause {clause}: {detail}")
+        self.driver = driver
+        self.clause = clause
+
+
 class FrameError(CameraError, ValueError):
     """A frame fails to decode or check. `reason` is a short tag for counting (e.g. "magic")."""
 

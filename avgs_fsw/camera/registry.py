@@ -6,6 +6,11 @@ built as `factory(options)`. A spec string `NAME[:key=value,key=value]`
 selects a driver and its options, e.g. `zenoh:endpoint=tcp/127.0.0.1:7447,vehicle=lander1`.
 A value may itself hold commas for list options: a piece without `=` is
 appended to the previous value (`endpoint=tcp/a:1,tcp/b:2,vehicle=x`).
+
+`create` refuses an object that lacks a method of the driver protocol
+(ContractError naming the clause); `open_checked` also opens the driver and
+runs the contract's start clauses on it (`contract.START_CLAUSES`: the
+protocol and a consistent description; no scan is taken).
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
-from avgs_fsw.camera.driver import CameraDriver, DriverSpecError
+from avgs_fsw.camera.driver import CameraDriver, ContractError, DriverSpecError
 from avgs_fsw.errors import ParamError
 from avgs_fsw.params import ParamInfo, describe, from_mapping
 
@@ -125,22 +130,63 @@ def create(name: str, options: Mapping[str, Any] | None = None) -> CameraDriver:
     opts = dict(options or {})
     if entry.options is None:
         try:
-            return entry.factory(**opts)
+            return _protocol_checked(name, entry.factory(**opts))
         except TypeError as exc:
             raise DriverSpecError(f"camera driver {name}: {exc}") from None
+    return _protocol_checked(name, entry.factory(check_options(name, opts)))
+
+
+def check_options(name: str, options: Mapping[str, Any] | None = None) -> Any:
+    """The Options of installed driver `name` built from `options` (DriverSpecError naming a bad one);
+    nothing is created or opened."""
+    entry = get(name)
+    opts = dict(options or {})
+    if entry.options is None:
+        return None
     known = [f.name for f in dataclasses.fields(entry.options)]
     unknown = sorted(set(opts) - set(known))
     if unknown:
         raise DriverSpecError(f"camera driver {name}: unknown option {unknown[0]!r} "
                               f"(options: {', '.join(known) or 'none'})")
     try:
-        parsed = from_mapping(entry.options, opts, where=name)
+        return from_mapping(entry.options, opts, where=name)
     except ParamError as exc:
         raise DriverSpecError(f"camera driver {exc}") from None
-    return entry.factory(parsed)
+
+
+def check_spec(spec: str) -> tuple[str, dict[str, str]]:
+    """Parse `NAME[:key=value,...]` and check the driver is installed and its options are valid,
+    without creating it; the name and the options."""
+    name, options = parse_spec(spec)
+    check_options(name, options)
+    return name, options
+
+
+def _protocol_checked(name: str, driver: Any) -> CameraDriver:
+    missing = [m for m in ("open", "close", "describe", "scan") if not callable(getattr(driver, m, None))]
+    if missing:
+        raise ContractError(name, "driver_satisfies_the_protocol",
+                            f"{type(driver).__name__} has no {', '.join(missing)}() method")
+    return driver  # type: ignore[no-any-return]
 
 
 def create_from_spec(spec: str) -> CameraDriver:
     """A new, not yet opened, driver from a spec string `NAME[:key=value,...]`."""
     name, options = parse_spec(spec)
     return create(name, options)
+
+
+def open_checked(spec: str) -> CameraDriver:
+    """The driver of `spec`, opened and through the contract's start clauses (closed again and
+    ContractError naming the clause if it fails one)."""
+    from avgs_fsw.camera.contract import check_at_start
+
+    name, options = parse_spec(spec)
+    driver = create(name, options)
+    driver.open()
+    try:
+        check_at_start(name, driver)
+    except BaseException:
+        driver.close()
+        raise
+    return driver

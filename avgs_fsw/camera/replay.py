@@ -1,10 +1,21 @@
-"""The replay driver: recorded scan frames, or any image files, played back one per scan.
+"""The replay driver: a run's recorded scans, recorded frames, or any image files, played back.
+
+A run's recording (`scan_NNNN.npz`, as `avgs sil` leaves under `scans/`,
+see avgs_fsw.camera.recording) is replayed in lockstep by default
+(`match=request`): each request is answered with the scan recorded for the
+same request id (and request time, when the recording has it), with its
+recorded exposure time, placement and samples. Flown again with the same
+seed, the flight software asks the same requests and gets the same scans,
+so it takes the same decisions. A request the recording placed elsewhere
+(the run has diverged from the recorded one) is refused, counted under
+`diverged`; a request it has no scan for gets None, as it got in the run.
 
 Recorded frames (`*.avgf`, the wire format, as `FrameRecorder` writes them)
-are returned in file-name order whatever the request points at: open-loop
-playback of what a camera saw. The raster must match the recording; each
-scan answers the new request's id and time but keeps the recorded placement,
-pose and samples, so the flight software maps it where it was taken.
+are returned in file-name order whatever the request points at (`match=order`,
+their default): open-loop playback of what a camera saw. The raster must match
+the recording; each scan answers the new request's id and time but keeps the
+recorded placement, pose and samples, so the flight software maps it where it
+was taken.
 
 Image files (PNG, JPEG, TIFF, ..., or 2-D .npy arrays) are views through the
 camera: each scan takes the next image and cuts the requested square out of
@@ -43,20 +54,28 @@ from avgs_fsw.camera.image_sampling import (
     quantize,
     tfv_half_tan,
 )
-from avgs_fsw.camera.wire import decode_frame
+from avgs_fsw.camera.recording import RecordedScan, read_camera, read_scan
+from avgs_fsw.camera.wire import decode_frame, read_header
 from avgs_fsw.core.scan import Scan, ScanRequest
 from avgs_fsw.params import param
 
 log = logging.getLogger(__name__)
 
 FRAME_SUFFIX = ".avgf"
+RECORDING_SUFFIX = ".npz"
+MATCHES = ("auto", "request", "order")
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
 class ReplayOptions:
     """Options of the replay driver."""
 
-    path: str = param("", doc="a directory, a file or a glob pattern of recorded frames (.avgf) or images")
+    path: str = param("", doc="a directory, a file or a glob pattern of a run's recorded scans (.npz), "
+                              "recorded frames (.avgf) or images")
+    match: str = param("auto", choices=MATCHES,
+                       doc="request: answer each request with the scan recorded for it (lockstep replay); "
+                           "order: play the files in name order whatever is asked; auto: request for a run's "
+                           "recording (.npz), order for frames and images")
     fov_deg: float = param(60.0, unit="deg", min=0.1, max=179.0,
                            doc="field of view across an image's width (images only)")
     sample_type: str = param("f32", choices=("u8", "u16", "f32"), doc="sample type of scans cut from images")
@@ -75,12 +94,12 @@ def list_files(path: str) -> list[Path]:
         files = [p]
     else:
         files = [Path(f) for f in glob.glob(str(p)) if Path(f).is_file()]
-    keep = (FRAME_SUFFIX, *IMAGE_SUFFIXES)
+    keep = (RECORDING_SUFFIX, FRAME_SUFFIX, *IMAGE_SUFFIXES)
     return sorted(f for f in files if f.suffix.lower() in keep)
 
 
 class ReplayCameraDriver:
-    """Plays back recorded scans or any image files, one per scan."""
+    """Plays back a run's recorded scans (in lockstep), recorded frames or any image files."""
 
     Options = ReplayOptions
 
@@ -88,37 +107,43 @@ class ReplayCameraDriver:
         self.options = options or ReplayOptions()
         self.counters = DriverCounters()
         self._files: list[Path] = []
-        self._frames_mode = False
+        self._kind = "images"
+        self._by_request: dict[int, list[RecordedScan]] = {}
         self._info: CameraInfo | None = None
         self._next = 0
         self._counter = 0
         self._cache: tuple[Path, FloatImage] | None = None
 
+    @property
+    def matching(self) -> bool:
+        """Whether requests are answered by the scan recorded for them (else files in order)."""
+        m = self.options.match
+        return m == "request" or (m == "auto" and self._kind == "recording")
+
     def open(self) -> None:
-        """List the files and describe the device from the first of them."""
+        """List the files and describe the device from the first of them (and the recording's camera)."""
         if self._info is not None:
             return
         o = self.options
         if not o.path:
             raise CameraUnavailableError("replay camera: no path given (replay:path=DIR|FILE|GLOB)")
         files = list_files(o.path)
-        frames = [f for f in files if f.suffix.lower() == FRAME_SUFFIX]
-        self._frames_mode = bool(frames)
-        self._files = frames if frames else files
+        by_kind = {
+            "recording": [f for f in files if f.suffix.lower() == RECORDING_SUFFIX],
+            "frames": [f for f in files if f.suffix.lower() == FRAME_SUFFIX],
+            "images": [f for f in files if f.suffix.lower() in IMAGE_SUFFIXES],
+        }
+        self._kind = next((k for k, v in by_kind.items() if v), "images")
+        self._files = by_kind[self._kind]
         if not self._files:
-            raise CameraUnavailableError(f"replay camera: no recorded frames ({FRAME_SUFFIX}) or images "
+            raise CameraUnavailableError(f"replay camera: no recorded frames ({FRAME_SUFFIX}), a run's "
+                                         f"recorded scans ({RECORDING_SUFFIX}) or images "
                                          f"({', '.join(IMAGE_SUFFIXES)}) at {o.path}")
+        if self._kind == "images" and o.match == "request":
+            raise CameraUnavailableError(f"replay camera: images at {o.path} hold no requests to match "
+                                         "(match=order or auto)")
         t = math.tan(math.radians(o.fov_deg) / 2.0)
-        if self._frames_mode:
-            first = self._read_frame(self._files[0])
-            if first is None:
-                raise CameraUnavailableError(f"replay camera: {self._files[0]} is not a readable frame")
-            self._info = CameraInfo(
-                driver="replay", model=f"replay of {len(self._files)} recorded frames at {o.path}",
-                grid=first.request.grid, samples=first.request.samples,
-                sample_type=SampleType.of_dtype(first.subframes.dtype), tfv_half_tan=(t, t),
-                max_sfv_half_tan=t, pixel_clock_hz=first.pixel_clock_hz, flexible_raster=False)
-        else:
+        if self._kind == "images":
             image = load_image(self._files[0])
             f = focal_px(image.shape[1], math.radians(o.fov_deg))
             tu, tv = tfv_half_tan(image.shape, f)
@@ -128,13 +153,42 @@ class ReplayCameraDriver:
                 grid=o.grid, samples=o.samples, sample_type=SampleType(o.sample_type),
                 tfv_half_tan=(tu, tv), max_sfv_half_tan=min(tu, tv), pixel_clock_hz=None)
             self._cache = (self._files[0], image)
+        else:
+            first = self._read(self._files[0])
+            if first is None:
+                raise CameraUnavailableError(f"replay camera: {self._files[0]} is not a readable "
+                                             f"{'recorded scan' if self._kind == 'recording' else 'frame'}")
+            recorded = read_camera(self._files[0].parent) if self._kind == "recording" else None
+            what = "recorded scans" if self._kind == "recording" else "recorded frames"
+            model = f"replay of {len(self._files)} {what} at {o.path}"
+            if recorded is not None:
+                model += f" (recorded from {recorded.model})"
+            self._info = CameraInfo(
+                driver="replay", model=model, grid=first.request.grid, samples=first.request.samples,
+                sample_type=SampleType.of_dtype(first.subframes.dtype),
+                tfv_half_tan=recorded.tfv_half_tan if recorded is not None else (t, t),
+                max_sfv_half_tan=recorded.max_sfv_half_tan if recorded is not None else t,
+                pixel_clock_hz=first.pixel_clock_hz,
+                tfv_shape=recorded.tfv_shape if recorded is not None else "rectangle", flexible_raster=False)
+            if self.matching:
+                self._index()
         self._next = 0
-        log.info("replay camera open: %s", self._info.model)
+        log.info("replay camera open: %s (%s)", self._info.model,
+                 "each request answered by its recorded scan" if self.matching else "files in order")
+
+    def _index(self) -> None:
+        """The recorded scans by the request they answer (read once, at open)."""
+        self._by_request = {}
+        for path in self._files:
+            rec = self._recorded(path)
+            if rec is not None:
+                self._by_request.setdefault(rec.asked.request_id, []).append(rec)
 
     def close(self) -> None:
         """Forget the files; idempotent."""
         self._info = None
         self._cache = None
+        self._by_request = {}
 
     def __enter__(self) -> ReplayCameraDriver:
         self.open()
@@ -149,13 +203,24 @@ class ReplayCameraDriver:
             raise CameraError("replay camera: describe() before open()")
         return self._info
 
-    def _read_frame(self, path: Path) -> Scan | None:
+    def _recorded(self, path: Path) -> RecordedScan | None:
+        """A run's recorded scan, or a frame as one (its request as asked, its time as recorded)."""
         try:
-            return decode_frame(path.read_bytes())
+            if self._kind == "recording":
+                return read_scan(path)
+            data = path.read_bytes()
+            header = read_header(data)
+            scan = decode_frame(data)
         except (OSError, FrameError) as exc:
             self.counters.reject(getattr(exc, "reason", "io"), f"{path}: {exc}")
             log.warning("replay camera: skipping %s: %s", path, exc)
             return None
+        asked = None if header.placement_adjusted else scan.request
+        return RecordedScan(scan, asked or scan.request, 2, True, path)
+
+    def _read(self, path: Path) -> Scan | None:
+        rec = self._recorded(path)
+        return rec.scan if rec is not None else None
 
     def _take_file(self) -> Path | None:
         if self._next >= len(self._files):
@@ -167,20 +232,24 @@ class ReplayCameraDriver:
         return path
 
     def scan(self, request: ScanRequest, timeout_s: float) -> Scan | None:
-        """The next file as a scan for `request`; None at the end (without loop) or on an unreadable file."""
+        """The scan for `request`: its recorded one (matching), else the next file; None at the end
+        (without loop), for a request never recorded, or on an unreadable or diverged file."""
         info = self._info
         if info is None:
             raise CameraError("replay camera: scan() before open() or after close()")
-        placed = request if self._frames_mode else clip_request(info, request)
-        check_request(info, placed, within_fov=not self._frames_mode)
+        images = self._kind == "images"
+        placed = clip_request(info, request) if images else request
+        check_request(info, placed, within_fov=images)
+        if self.matching:
+            return self._answer(request)
         path = self._take_file()
         if path is None:
             self.counters.timeouts += 1
             log.info("replay camera: end of the recording")
             return None
         self._counter += 1
-        if self._frames_mode:
-            rec = self._read_frame(path)
+        if not images:
+            rec = self._read(path)
             if rec is None:
                 return None
             if rec.request.grid != request.grid or rec.request.samples != request.samples:
@@ -208,3 +277,40 @@ class ReplayCameraDriver:
                         subframes=subframes, extra={"file_index": float(self._next - 1)})
         self.counters.scans += 1
         return scan
+
+    def _answer(self, request: ScanRequest) -> Scan | None:
+        """The scan recorded for `request`, as it was served then; None if there is none or it was placed
+        elsewhere (the replay has left the recorded run: refused, counted under `diverged`)."""
+        rid = request.request_id
+        candidates = self._by_request.get(rid, [])
+        if not candidates:
+            self.counters.timeouts += 1
+            log.info("replay camera: no recorded scan answers request %d", rid)
+            return None
+        timed = [r for r in candidates if r.request_time_known and r.asked.t_request_us == request.t_request_us]
+        rec = timed[0] if timed else candidates[0]
+        why = _divergence(rec, request)
+        if why is not None:
+            self.counters.reject("diverged", f"diverged: request {rid}: {why} ({rec.path.name})")
+            log.warning("replay camera: request %d has left the recording: %s", rid, why)
+            return None
+        candidates.remove(rec)
+        scan = dataclasses.replace(rec.scan, request=dataclasses.replace(rec.scan.request,
+                                                                         t_request_us=request.t_request_us))
+        self.counters.scans += 1
+        return scan
+
+
+def _divergence(rec: RecordedScan, request: ScanRequest) -> str | None:
+    """How `request` differs from the one the recorded scan answered (None: it is the same)."""
+    asked = rec.asked
+    if rec.request_time_known and asked.t_request_us != request.t_request_us:
+        return f"placed at {request.t_request_us} us, recorded at {asked.t_request_us} us"
+    if asked.grid != request.grid or asked.samples != request.samples:
+        return f"grid {request.grid} of {request.samples}, recorded {asked.grid} of {asked.samples}"
+    a = (*asked.center_tan, asked.half_width_tan)
+    b = (*request.center_tan, request.half_width_tan)
+    if any(not math.isclose(x, y, rel_tol=1e-9, abs_tol=1e-12) for x, y in zip(a, b, strict=True)):
+        return (f"centre ({b[0]:.9g}, {b[1]:.9g}) half-width {b[2]:.9g}, recorded "
+                f"({a[0]:.9g}, {a[1]:.9g}) half-width {a[2]:.9g}")
+    return None

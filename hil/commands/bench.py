@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.bench import discover, summarize
+from hil.commands.checks import output_file
 from hil.errors import UsageError
 
 
@@ -39,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
         chosen = benches
     if args.repeats is not None and args.repeats < 1:
         raise UsageError(f"--repeats {args.repeats}: must be at least 1")
+    output_file("--json", args.json)
     results: dict[str, Any] = {
         "machine": {"python": platform.python_version(), "platform": platform.platform(),
                     "processor": platform.processor()},

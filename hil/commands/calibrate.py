@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from hil.commands.checks import output_file
 from hil.errors import UsageError
 
 
@@ -46,6 +47,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--points {args.points}: need at least 1")
     if args.surface_seed < 0:
         raise UsageError(f"--surface-seed {args.surface_seed}: need 0 or more")
+    if args.altitude and not all(a > 0 for a in args.altitude):
+        raise UsageError(f"--altitude {' '.join(f'{a:g}' for a in args.altitude)}: need positive altitudes")
+    output_file("--json", args.json)
     try:
         scenario = load_scenario(args.scenario, parse_overrides(args.set))
     except ScenarioError as exc:

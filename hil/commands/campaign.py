@@ -13,6 +13,7 @@ import argparse
 import hashlib
 import json
 import shlex
+import sqlite3
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -57,6 +58,9 @@ def register(sub: Any) -> None:
     p.add_argument("--keep-logs", action="store_true",
                    help="keep each run's telemetry log, events and records under runs/ (large)")
     p.add_argument("--chunk", type=int, default=None, help="runs per Dask task (with --cluster)")
+    p.add_argument("--camera", default=None, metavar="DRIVER[:options]",
+                   help="fly every run with this camera driver (see avgs drivers); default: the scenario's "
+                        "[camera] driver, else the simulated camera over Zenoh")
     add_signing_arguments(p, gcs=False)
     p.add_argument("--no-report", action="store_true", help="do not write the HTML report at the end")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -96,6 +100,37 @@ def default_out(spec: CampaignSpec) -> Path:
     return Path("campaigns") / name
 
 
+def _check(spec: CampaignSpec) -> None:
+    """The scenario, every mode's configuration and the camera, before anything is created or started."""
+    from hil.campaign import _context, load_spec_scenario
+    from hil.sil import check_camera_at_start, choose_camera
+
+    _context(spec, Path("."), False)  # loads the scenario and checks each mode's flight-software tables
+    camera = choose_camera(spec.camera, load_spec_scenario(spec))
+    check_camera_at_start(camera)
+
+
+def _check_directory(out: Path, spec: CampaignSpec) -> None:
+    """The campaign directory can be written and holds this campaign or none."""
+    from hil import campaign_db
+
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a directory")
+    try:
+        db = campaign_db.connect(out)
+    except (OSError, sqlite3.Error) as exc:
+        raise UsageError(f"--out {out}: cannot hold a campaign: {exc}") from None
+    try:
+        rows = dict(db.execute("SELECT key, value FROM campaign").fetchall())
+        if rows and ("camera" in rows) != bool(spec.camera):
+            had = json.loads(rows["camera"]) if "camera" in rows else "the simulated camera"
+            raise UsageError(f"--out {out}: holds a campaign flown with {had}; "
+                             f"--camera {spec.camera or '(none)'} is another one (use another --out)")
+        campaign_db.check_identity(db, spec.identity())
+    finally:
+        db.close()
+
+
 def run(args: argparse.Namespace) -> int:
     modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
     surface_seed: int | str | None = None
@@ -109,13 +144,19 @@ def run(args: argparse.Namespace) -> int:
                 raise UsageError(f"--surface-seed {args.surface_seed!r}: an integer or 'run'") from None
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers {args.workers}: must be at least 1")
+    if args.chunk is not None and args.chunk < 1:
+        raise UsageError(f"--chunk {args.chunk}: must be at least 1")
+    if not args.oracle_margin >= 0:
+        raise UsageError(f"--oracle-margin {args.oracle_margin:g}: must be non-negative")
     spec = CampaignSpec(scenario=args.scenario, runs=args.runs, modes=modes, seed=args.seed,
                         overrides=tuple(args.overrides), surface_seed=surface_seed,
                         guidance=_parse_guidance(args.guidance), oracle_margin_m=args.oracle_margin,
-                        signing_key_file=str(args.signing_key_file.resolve()) if args.signing_key_file else None)
+                        signing_key_file=str(args.signing_key_file.resolve()) if args.signing_key_file else None,
+                        camera=args.camera)
     signing_keys(args)  # a bad key file is refused before any worker starts
+    _check(spec)
     out = args.out or default_out(spec)
-    out.mkdir(parents=True, exist_ok=True)
+    _check_directory(out, spec)
     with open(out / "command.txt", "a", encoding="utf-8") as f:
         f.write(" ".join(["avgs", *(shlex.quote(a) for a in sys.argv[1:])]) + "\n")
     print(f"campaign {out}: {spec.runs} runs x {len(modes)} modes ({', '.join(modes)}) on {spec.scenario}",

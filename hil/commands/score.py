@@ -82,13 +82,19 @@ def load_image(spec: str) -> npt.NDArray[np.float64]:
         data = path.read_bytes()
     except OSError as exc:
         raise UsageError(f"{spec}: cannot read ({exc.strerror or exc})") from None
+    if not data:
+        raise UsageError(f"{spec}: empty file, not an image")
     if path.suffix.lower() == ".npy":
         arr = _load_npy(path, spec)
     else:
         import cv2  # only here: the core and the rest of the CLI do not need it
 
-        img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8),
-                           cv2.IMREAD_GRAYSCALE | cv2.IMREAD_ANYDEPTH)
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # the refusal below says it once
+        try:
+            img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8),
+                               cv2.IMREAD_GRAYSCALE | cv2.IMREAD_ANYDEPTH)
+        except cv2.error:
+            img = None
         if img is None:
             raise UsageError(f"{spec}: not an image OpenCV can read")
         arr = np.asarray(img)

@@ -26,6 +26,7 @@ import numpy.typing as npt
 
 from avgs_fsw.errors import ParamError
 from avgs_fsw.params import describe, parse_overrides, to_mapping, with_overrides
+from hil.commands.checks import output_dir
 from hil.errors import UsageError
 from sim_bridge.surface.hazard import HazardMap, HazardParams, hazard_map
 from sim_bridge.surface.model import Surface
@@ -122,6 +123,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--set hazard=...: give hazard.KEY=VALUE")
     params = preset_params(args.preset, overrides)
     hparams = with_overrides(HazardParams(), hazard_over, where="hazard")
+    out: Path = args.out
+    output_dir("--out", out)  # before the surface is built: a bad --out costs nothing
 
     timings: dict[str, float] = {}
     t = time.perf_counter()
@@ -153,11 +156,6 @@ def run(args: argparse.Namespace) -> int:
                                             f"{v:.3f}" for k, v in fractions.items()))
 
     t = time.perf_counter()
-    out: Path = args.out
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"{out}: cannot create the output directory: {exc.strerror}") from None
     _progress(f"writing {out}/ ...")
     np.save(out / "heights.npy", surface.heights_m)
     np.save(out / "hazard.npy", hmap.unsafe)
