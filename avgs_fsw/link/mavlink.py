@@ -10,7 +10,10 @@ environment variable, no process-wide dialect switch. The module has two layers:
   too, so both ends share one implementation of the framing;
 - `FswLink`: the flight software's side (system 1, component 196, an onboard
   controller) that turns the vehicle's messages into a `VehicleState` and
-  the guidance commands into MAVLink messages.
+  the guidance commands into MAVLink messages, announces the guidance mode in
+  its HEARTBEAT, and answers ground stations' requests to its component
+  (the PARAM protocol over the guidance's parameters, commands, ping, FTP:
+  `avgs_fsw.link.services`).
 
 The network is not trusted. A `udpout` link reads only its destination's
 datagrams; a `udpin` link answers only peers that sent a valid HEARTBEAT
@@ -67,6 +70,23 @@ from avgs_fsw.link.messages import (
     VehicleMessage,
     camera_q_from_gimbal_q,
     split_status_text,
+)
+from avgs_fsw.link.modes import AvgsMode, avgs_heartbeat_status
+from avgs_fsw.link.param_table import ParamTable, SetRefusal
+from avgs_fsw.link.services import (
+    COMMAND_KINDS,
+    PARAM_KINDS,
+    Command,
+    ParamService,
+    TextLimiter,
+    answer_ping,
+    command_of,
+    is_ftp_request,
+    is_ping_request,
+    refuse_ftp,
+    requested_message_id,
+    send_ack,
+    send_autopilot_version,
 )
 from avgs_fsw.link.signing import (
     SigningError,
@@ -1005,6 +1025,18 @@ class FswLinkParams:
     landed_max_vz_mps: float = param(5.0, unit="m/s", min=0.0, max=100.0, doc="ON_GROUND is refused while the vertical speed is higher")
     peer_timeout_s: float = param(10.0, unit="s", min=0.5, max=3600.0, doc="a udpin peer silent this long (local clock) gets nothing more until its next HEARTBEAT")
     max_peers: int = param(8, min=1, max=1024, doc="most udpin peers served at once")
+    gcs_param_set: bool = param(False, doc="honour PARAM_SET in packets not signed with the link's key (off: on an unsigned link no ground station can change a parameter)")
+
+
+AVGS_CAPABILITIES = (
+    mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+)
+"""AUTOPILOT_VERSION capabilities of the AVGS component: MAVLink 2, bytewise integer parameters, COMMAND_INT."""
+
+_REQUEST_KINDS = PARAM_KINDS | COMMAND_KINDS | {"PING", "FILE_TRANSFER_PROTOCOL"}
+"""What the flight software answers when it is addressed to its component (the rest is ignored)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -1120,6 +1152,10 @@ class FswLink:
         self._foreign_overflow = 0
         self._last_hb_t_us: int | None = None
         self._last_hb_rx_s = -math.inf
+        self._mode = AvgsMode.UNKNOWN
+        self._param_service: ParamService | None = None
+        self._refusal_texts = TextLimiter(1.0, clock)
+        self._served: Counter[str] = Counter()
         self._closed = False
         self.send_heartbeat()
 
@@ -1260,6 +1296,9 @@ class FswLink:
         if kind == "STATUSTEXT":
             text = self._texts.add(src, msg.id, msg.chunk_seq, _name(msg.text))
             return StatusText(text, Severity(min(max(int(msg.severity), 0), 7))) if text is not None else None
+        if kind in _REQUEST_KINDS:
+            self._serve(msg, kind)
+            return None
         if kind not in _STATE_KINDS:
             self._rx_ignored += 1
             return None
@@ -1398,6 +1437,98 @@ class FswLink:
         self._note_time("SYSTEM_TIME", t_us)
         return SystemTime(t_us, int(msg.time_unix_usec))
 
+    # -- serving ground stations --------------------------------------------------
+
+    def serve_params(self, table: ParamTable[Any]) -> None:
+        """Serve `table` over the PARAM protocol on this component (the executive takes its `params` each cycle)."""
+        p = self.params
+        self._param_service = ParamService(table, self._sender, system_id=p.system_id, component_id=p.component_id,
+                                           clock=self._clock)
+
+    @property
+    def param_table(self) -> ParamTable[Any] | None:
+        """The table served over the PARAM protocol, None when there is none."""
+        return self._param_service.table if self._param_service is not None else None
+
+    @property
+    def in_flight(self) -> bool:
+        """True unless the vehicle said it is on the ground (no state yet counts as in flight)."""
+        state = self.latest_state()
+        return state is None or not state.landed
+
+    def param_set_authorised(self, msg: Any) -> bool:
+        """The PARAM_SET policy: a packet signed with the link's key, or any packet when `gcs_param_set` is on.
+
+        On a signed link the vehicle passes on only what the ground station
+        signed with its own key (docs/security.md), so a signed PARAM_SET is
+        one an authorised ground station sent.
+        """
+        return self._endpoint.authenticated(msg) or self.params.gcs_param_set
+
+    def _serve(self, msg: Any, kind: str) -> None:
+        p = self.params
+        if kind in PARAM_KINDS:
+            svc = self._param_service
+            out = svc.handle(msg, authorised=self.param_set_authorised(msg), in_flight=self.in_flight) if svc else None
+            if out is None:
+                self._rx_ignored += 1
+                return
+            self._served[f"param_{out.kind}"] += 1
+            if out.refusal is not None:
+                self._refuse(out.refusal.value, msg)
+                if kind == "PARAM_SET" and out.refusal is not SetRefusal.UNKNOWN and self._refusal_texts.allow():
+                    self.send_status_text(f"AVGS PARAM_SET refused: {out.why}", Severity.WARNING)
+                log.warning("%s from %d/%d refused: %s", kind, msg.get_srcSystem(), msg.get_srcComponent(), out.why)
+            elif out.change is not None:
+                log.info("parameter %s set to %s by %d/%d", out.change.name, out.change.new, msg.get_srcSystem(),
+                         msg.get_srcComponent())
+            return
+        if kind in COMMAND_KINDS:
+            cmd = command_of(msg)
+            if cmd is None or cmd.target_system not in (0, p.system_id) or cmd.target_component != p.component_id:
+                self._rx_ignored += 1  # for another component (component 0 is the autopilot's to answer)
+                return
+            self._served["command"] += 1
+            self._answer_command(cmd)
+            return
+        if kind == "PING" and is_ping_request(msg, p.system_id, p.component_id):
+            self._served["ping"] += 1
+            answer_ping(self._sender, msg)
+            return
+        if kind == "FILE_TRANSFER_PROTOCOL" and is_ftp_request(msg, p.system_id, p.component_id):
+            self._served["ftp"] += 1
+            refuse_ftp(self._sender, msg)
+            return
+        self._rx_ignored += 1
+
+    def _answer_command(self, cmd: Command) -> None:
+        """COMMAND_ACK for every command to this component; the messages it may ask for."""
+        if cmd.command == mavlink2.MAV_CMD_REQUEST_MESSAGE:
+            wanted = requested_message_id(cmd)
+            if wanted == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+                send_ack(self._sender, cmd, mavlink2.MAV_RESULT_ACCEPTED)
+                send_autopilot_version(self._sender, AVGS_CAPABILITIES)
+            elif wanted == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
+                send_ack(self._sender, cmd, mavlink2.MAV_RESULT_ACCEPTED)
+                self.send_heartbeat()
+            else:
+                send_ack(self._sender, cmd, mavlink2.MAV_RESULT_DENIED)
+        elif cmd.command == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            send_ack(self._sender, cmd, mavlink2.MAV_RESULT_ACCEPTED)
+            send_autopilot_version(self._sender, AVGS_CAPABILITIES)
+        else:
+            send_ack(self._sender, cmd, mavlink2.MAV_RESULT_UNSUPPORTED)
+
+    def set_guidance_mode(self, mode: AvgsMode) -> None:
+        """The guidance mode the HEARTBEAT announces; a change goes out at once."""
+        if mode != self._mode:
+            self._mode = AvgsMode(mode)
+            self.send_heartbeat()
+
+    @property
+    def guidance_mode(self) -> AvgsMode:
+        return self._mode
+
     def latest_state(self) -> VehicleState | None:
         """The newest vehicle state (its time is the position's), once position and attitude are in."""
         if self._state_dirty:
@@ -1442,7 +1573,8 @@ class FswLink:
             rx_invalid=self._rx_invalid,
             tx_packets=e.tx_packets,
             tx_dropped=e.tx_dropped,
-            extra={"rx_ignored": self._rx_ignored},
+            extra={"rx_ignored": self._rx_ignored, **{f"served_{k}": v for k, v in sorted(self._served.items())},
+                   "refusal_texts_suppressed": self._refusal_texts.suppressed},
         )
 
     def refused(self) -> dict[str, int]:
@@ -1482,14 +1614,18 @@ class FswLink:
             self.send_heartbeat()
 
     def send_heartbeat(self) -> None:
-        """HEARTBEAT as an onboard controller (MAV_TYPE_ONBOARD_CONTROLLER, no autopilot)."""
+        """HEARTBEAT as an onboard controller (MAV_TYPE_ONBOARD_CONTROLLER, no autopilot).
+
+        custom_mode carries the guidance mode (`AvgsMode`); base_mode stays 0
+        so that no ground station takes it for the vehicle's flight mode.
+        """
         self._sender.send(
             self._mav.heartbeat_encode(
                 mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
                 mavlink2.MAV_AUTOPILOT_INVALID,
                 0,
-                0,
-                mavlink2.MAV_STATE_ACTIVE,
+                int(self._mode),
+                avgs_heartbeat_status(self._mode),
             )
         )
         self._last_hb_t_us = self._vehicle_t_us

@@ -18,17 +18,26 @@ steers only when `gcs_steering` says so, and the router never passes to the
 flight software a ground-station packet that claims the vehicle's or the
 flight software's identity. What is refused is counted by reason
 (`integrity()`) and published as NAMED_VALUE_INT "SIM_RFSD".
+
+For ground stations the autopilot names its descent phase as a PX4 flight
+mode (`avgs_fsw.link.modes`), reports its subsystems in SYS_STATUS as they
+are, streams home, attitude and HUD data to the ground-station link only,
+repeats the flight software's texts as its own, and answers commands, PING,
+missions (none), FTP (none) and the PARAM protocol over its own settings;
+a PARAM_SET counts only from the flight software or an authorised ground
+station. Nothing a ground station asks changes what the flight software gets.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import math
 import os
 import time
 from collections import Counter, OrderedDict, deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
@@ -68,9 +77,33 @@ from avgs_fsw.link.messages import (
     gimbal_q_from_camera_q,
     split_status_text,
 )
+from avgs_fsw.link.modes import (
+    PHASE_ENCODING,
+    AvgsMode,
+    DescentPhase,
+    avgs_mode_active,
+    vehicle_heartbeat_mode,
+)
+from avgs_fsw.link.param_table import SetRefusal
+from avgs_fsw.link.services import (
+    COMMAND_KINDS,
+    Command,
+    ParamService,
+    TextLimiter,
+    addressed,
+    answer_ping,
+    command_of,
+    is_ftp_request,
+    is_ping_request,
+    refuse_ftp,
+    requested_message_id,
+    send_ack,
+    send_autopilot_version,
+)
 from avgs_fsw.link.signing import SigningError
 from avgs_fsw.params import param
 from sim_bridge.errors import SimError
+from sim_bridge.link.vehicle_params import vehicle_param_table
 
 log = logging.getLogger(__name__)
 
@@ -106,7 +139,7 @@ class VehicleLinkParams:
     heartbeat_period_s: float = param(1.0, unit="s", min=0.1, max=10.0, doc="HEARTBEAT period (vehicle time, and wall time while vehicle time stands still)")
     origin_lat_deg: float = param(22.27, unit="deg", min=-90.0, max=90.0, doc="latitude of the local NED origin, for ground-station maps only")
     origin_lon_deg: float = param(-47.95, unit="deg", min=-180.0, max=180.0, doc="longitude of the local NED origin, for ground-station maps only")
-    origin_alt_m: float = param(0.0, unit="m", doc="altitude of the surface datum reported as GLOBAL_POSITION_INT alt")
+    origin_alt_m: float = param(0.0, unit="m", min=-1.0e5, max=1.0e5, doc="altitude of the surface datum reported as GLOBAL_POSITION_INT alt and HOME_POSITION altitude")
     planet_radius_m: float = param(3_389_500.0, unit="m", min=1.0e5, doc="sphere radius for NED offsets to latitude and longitude (Mars mean radius)")
     radar_min_m: float = param(0.1, unit="m", min=0.0, max=655.0, doc="DISTANCE_SENSOR min_distance")
     radar_max_m: float = param(650.0, unit="m", min=1.0, max=655.0, doc="DISTANCE_SENSOR max_distance (the message's centimetre field ends at 655 m; ALTITUDE carries any height)")
@@ -117,6 +150,63 @@ class VehicleLinkParams:
     max_bias_mps: float = param(200.0, unit="m/s", min=0.0, max=2000.0, doc="a bias velocity faster than this is refused")
     peer_timeout_s: float = param(10.0, unit="s", min=0.5, max=3600.0, doc="a udpin peer silent this long (local clock) gets nothing more until its next HEARTBEAT")
     max_peers: int = param(8, min=1, max=1024, doc="most udpin peers served at once on each link")
+    gcs_param_set: bool = param(False, doc="honour PARAM_SET from an unsigned ground-station link (off: only a ground station signing with its key changes the vehicle's parameters)")
+    relay_fsw_text: bool = param(True, doc="repeat the flight software's STATUSTEXTs to the ground station as the autopilot's own, for ground stations that show only the autopilot's texts (MAVProxy)")
+    terminal_alt_m: float = param(15.0, unit="m", min=0.0, max=1000.0, doc="below this height above the ground the phase is TERMINAL (the descent contour's constant-velocity altitude)")
+    guided_timeout_s: float = param(2.5, unit="s", min=0.0, max=60.0, doc="a bias setpoint this recent (vehicle time) makes the phase GUIDED (the run's bias timeout)")
+    home_period_s: float = param(2.0, unit="s", min=0.1, max=60.0, doc="HOME_POSITION period on the ground-station link (vehicle time)")
+
+
+VEHICLE_CAPABILITIES = (
+    mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+)
+"""AUTOPILOT_VERSION capabilities of the vehicle (no FTP, no terrain, no mission storage beyond an empty list)."""
+
+# The ground-station streams, in the order one slot sends them (BATTERY_STATUS before SYS_STATUS: MAVSDK
+# reads the battery from SYS_STATUS until a BATTERY_STATUS has come).
+STREAM_IDS = (
+    mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS,
+    mavlink2.MAVLINK_MSG_ID_SYS_STATUS,
+    mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink2.MAVLINK_MSG_ID_VFR_HUD,
+    mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
+)
+"""Messages sent only to the ground station, each at its interval (SET_MESSAGE_INTERVAL changes it)."""
+
+STATE_SET_IDS = frozenset({
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink2.MAVLINK_MSG_ID_ALTITUDE,
+    mavlink2.MAVLINK_MSG_ID_DISTANCE_SENSOR, mavlink2.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS,
+    mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME,
+    mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+})
+"""The state set: the flight software's inputs, at `state_rate_hz`; no ground station changes their rate."""
+
+MIN_STREAM_INTERVAL_US = 1000
+MAX_STREAM_INTERVAL_US = 3_600_000_000
+
+# SYS_STATUS subsystems, as the lander has them (docs/icd-mavlink.md): MAVLink has no bit for a radar, so the
+# radar altimeter is the range finder bit (LASER_POSITION, as ArduPilot reports a range finder) and the Doppler
+# landing radar, which measures the velocity over the ground, is OPTICAL_FLOW.
+SENSOR_IMU = mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+SENSOR_ALTIMETER = mavlink2.MAV_SYS_STATUS_SENSOR_LASER_POSITION
+SENSOR_VELOCITY_RADAR = mavlink2.MAV_SYS_STATUS_SENSOR_OPTICAL_FLOW
+CONTROL_ATTITUDE = (mavlink2.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+                    | mavlink2.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink2.MAV_SYS_STATUS_AHRS)
+CONTROL_DESCENT = mavlink2.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+CONTROL_STEERING = mavlink2.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+ENGINES = mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink2.MAV_SYS_STATUS_SENSOR_PROPULSION
+PREARM = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+AVOIDANCE = mavlink2.MAV_SYS_STATUS_OBSTACLE_AVOIDANCE
+ALL_HEALTHY = ((1 << 31) - 1) & ~mavlink2.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+"""Health bits of a lander without errors: 1 (healthy) for every subsystem, present or not (a ground station
+must not see a fault in a geofence it does not have), except the RC receiver the lander does not have: MAVSDK
+reads an RC link from that bit alone."""
+_FSW_SILENT_S = 3.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -183,7 +273,9 @@ class VehicleLink:
             raise
 
         def sender(component_id: int) -> Sender:
-            return Sender(p.system_id, component_id, self._broadcast, signer=self._fsw.signing)
+            return Sender(p.system_id, component_id, self._emit, signer=self._fsw.signing)
+
+        self._route = "both"
 
         self._autopilot = sender(p.autopilot_component_id)
         self._gimbal = sender(p.gimbal_component_id) if p.gimbal_component_id else None
@@ -208,6 +300,7 @@ class VehicleLink:
         self._fsw_heartbeat_clock: float | None = None
         self._fsw_reported_refused: int | None = None
         self._text_id = 0
+        self._fsw_text_id = 0
         self._rx_invalid = 0
         self._forwarded = 0
         self._cycle_timeouts = 0
@@ -216,6 +309,15 @@ class VehicleLink:
         self._foreign_overflow = 0
         self._gcs_signing_reported = False
         self._gcs_held_back = 0
+        self._rates: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._throttle_fraction: float | None = None
+        self._intervals_us: dict[int, int] = {}
+        self._next_stream_us: dict[int, int] = {}
+        self._served: dict[str, Counter[str]] = {"fsw": Counter(), "gcs": Counter()}
+        self._refusal_texts = TextLimiter(1.0, clock)
+        self._param_table = vehicle_param_table(p)
+        self._param_service = ParamService(self._param_table, self._autopilot, system_id=p.system_id,
+                                           component_id=p.autopilot_component_id, clock=clock)
 
     # -- identities ------------------------------------------------------------
 
@@ -258,25 +360,52 @@ class VehicleLink:
         if self._tlog is not None:
             self._tlog.write(packet, self._epoch_us + self._t_us, link)
 
-    def _broadcast(self, packet: bytes) -> None:
-        """A packet of one of the vehicle's own components: to both links (signed for each) and the log."""
-        self._fsw.write(packet)
-        if self._gcs is not None:
+    def _emit(self, packet: bytes) -> None:
+        """A packet of one of the vehicle's own components: to the links of the current route (signed for each) and the log."""
+        if self._route != "gcs":
+            self._fsw.write(packet)
+        if self._route != "fsw" and self._gcs is not None:
             self._gcs.forward(packet, authentic=True)
         self._tlog_write(packet, TLOG_LINK_VEHICLE)
 
+    @contextlib.contextmanager
+    def _to(self, link: str) -> Iterator[None]:
+        """Send the vehicle's packets only on `link` ("fsw", "gcs" or "both") meanwhile."""
+        before, self._route = self._route, link
+        try:
+            yield
+        finally:
+            self._route = before
+
+    @property
+    def phase(self) -> DescentPhase:
+        """The descent phase the autopilot announces, from the newest state and the flight software's setpoints."""
+        s = self._state
+        if s is None:
+            return DescentPhase.PREFLIGHT
+        if s.landed:
+            return DescentPhase.LANDED
+        height_m = s.alt_agl_m if s.alt_agl_m is not None else -s.pos_ned_m[2]
+        if height_m <= self.params.terminal_alt_m:
+            return DescentPhase.TERMINAL
+        bias = self._commands.bias_velocity
+        if bias is not None and self._t_us - bias.t_us <= self.params.guided_timeout_s * 1e6:
+            return DescentPhase.GUIDED
+        return DescentPhase.DESCENT
+
+    @property
+    def param_table(self) -> Any:
+        """The vehicle's parameters as served over the PARAM protocol."""
+        return self._param_table
+
     def _send_heartbeats(self) -> None:
         landed = self._state.landed if self._state is not None else True
-        armed = 0 if landed else mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
         status = mavlink2.MAV_STATE_STANDBY if landed else mavlink2.MAV_STATE_ACTIVE
+        base_mode, custom_mode, ap_status = vehicle_heartbeat_mode(self.phase)
+        # PX4's mode numbering, so that ground stations name the phase (avgs_fsw.link.modes); it is not PX4
         self._autopilot.send(
-            self._mav.heartbeat_encode(
-                mavlink2.MAV_TYPE_ROCKET,
-                mavlink2.MAV_AUTOPILOT_GENERIC,
-                mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink2.MAV_MODE_FLAG_AUTO_ENABLED | armed,
-                0,
-                status,
-            )
+            self._mav.heartbeat_encode(mavlink2.MAV_TYPE_ROCKET, mavlink2.MAV_AUTOPILOT_PX4, base_mode, custom_mode,
+                                       ap_status)
         )
         for comp, mav_type in ((self._gimbal, mavlink2.MAV_TYPE_GIMBAL), (self._camera, mavlink2.MAV_TYPE_CAMERA)):
             if comp is not None:
@@ -300,6 +429,7 @@ class VehicleLink:
         *,
         rates_frd_radps: tuple[float, float, float] = (0.0, 0.0, 0.0),
         propellant_fraction: float | None = None,
+        throttle_fraction: float | None = None,
         force: bool = False,
     ) -> bool:
         """Advance the vehicle clock to `state.t_us` and send the state set if it is due.
@@ -308,13 +438,19 @@ class VehicleLink:
         GIMBAL_DEVICE_ATTITUDE_STATUS, EXTENDED_SYS_STATE, SYSTEM_TIME, then
         LOCAL_POSITION_NED last) goes out on slots of 1/state_rate_hz of vehicle
         time, or now when `force` (a lockstep cycle boundary). True if sent.
+        The ground station's streams (`STREAM_IDS`) go out on their own
+        intervals; `throttle_fraction` (thrust over the engines' full thrust)
+        is VFR_HUD's throttle.
         """
         if state.t_us < self._t_us:
             raise SimError(f"vehicle time went backwards: {state.t_us} us after {self._t_us} us")
         self._t_us = state.t_us
         self._state = state
+        self._rates = rates_frd_radps
         if propellant_fraction is not None:
             self._propellant_fraction = min(max(float(propellant_fraction), 0.0), 1.0)
+        if throttle_fraction is not None and math.isfinite(throttle_fraction):
+            self._throttle_fraction = min(max(float(throttle_fraction), 0.0), 1.0)
         self._maybe_heartbeat(vehicle_time=True)
         sent = False
         if force or state.t_us >= self._next_state_us:
@@ -323,9 +459,11 @@ class VehicleLink:
             self._next_state_us = int((math.floor(state.t_us / period_us) + 1) * period_us)
             sent = True
         if state.t_us >= self._next_telemetry_us:
-            self._send_telemetry(state)
+            self._send_refusal_count(state)
             period_us = 1e6 / self.params.telemetry_rate_hz
             self._next_telemetry_us = int((math.floor(state.t_us / period_us) + 1) * period_us)
+        if self._gcs is not None:
+            self._send_streams(state.t_us)
         return sent
 
     def _send_state(self, s: VehicleState, rates: tuple[float, float, float]) -> None:
@@ -374,19 +512,95 @@ class VehicleLink:
                     gq, nan, nan, nan, 0, delta_yaw, nan, 0,
                 )
             )
-        landed_state = mavlink2.MAV_LANDED_STATE_ON_GROUND if s.landed else mavlink2.MAV_LANDED_STATE_IN_AIR
+        landed_state = PHASE_ENCODING[self.phase].landed_state  # ON_GROUND exactly when landed; LANDING at the end
         send(mav.extended_sys_state_encode(mavlink2.MAV_VTOL_STATE_UNDEFINED, landed_state))
         send(mav.system_time_encode(self._epoch_us + max(0, s.t_us), ms))
         send(mav.local_position_ned_encode(ms, *s.pos_ned_m, *s.vel_ned_mps))
 
-    def _send_telemetry(self, s: VehicleState) -> None:
-        p = self.params
+    def _send_refusal_count(self, s: VehicleState) -> None:
+        """NAMED_VALUE_INT "SIM_RFSD" to both links: how many inbound packets the vehicle has refused."""
+        self._autopilot.send(
+            self._mav.named_value_int_encode(time_boot_ms(s.t_us), SIM_REFUSED_COUNT_NAME.encode(),
+                                             clamp_int32(self.refused_total()))
+        )
+
+    # -- the ground station's streams ----------------------------------------------
+
+    def _default_interval_us(self, msg_id: int) -> int:
+        if msg_id == mavlink2.MAVLINK_MSG_ID_HOME_POSITION:
+            return int(round(self.params.home_period_s * 1e6))
+        return int(round(1e6 / self.params.telemetry_rate_hz))
+
+    def interval_us(self, msg_id: int) -> int:
+        """The interval of a message the vehicle sends (-1: off, 0: not sent)."""
+        if msg_id in STREAM_IDS:
+            return self._intervals_us.get(msg_id, self._default_interval_us(msg_id))
+        if msg_id in STATE_SET_IDS:
+            return int(round(1e6 / self.params.state_rate_hz))
+        if msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
+            return int(round(self.params.heartbeat_period_s * 1e6))
+        return 0
+
+    def _send_streams(self, t_us: int) -> None:
+        """Each ground-station stream that is due, to the ground-station link only (vehicle time)."""
+        with self._to("gcs"):
+            for msg_id in STREAM_IDS:
+                interval = self.interval_us(msg_id)
+                if interval <= 0 or t_us < self._next_stream_us.get(msg_id, 0):
+                    continue
+                self._send_message(msg_id)
+                self._next_stream_us[msg_id] = (t_us // interval + 1) * interval
+
+    def _send_message(self, msg_id: int) -> bool:
+        """Send the current value of a message the autopilot can give (False if it cannot, or not yet)."""
+        s = self._state
         mav = self._mav
+        send = self._autopilot.send
+        if msg_id == mavlink2.MAVLINK_MSG_ID_HOME_POSITION:
+            self._send_home()
+            return True
+        if msg_id == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            send_autopilot_version(self._autopilot, VEHICLE_CAPABILITIES)
+            return True
+        if msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
+            self._send_heartbeats()
+            return True
+        if s is None:
+            return False
+        if msg_id == mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            self._send_global_position(s)
+        elif msg_id == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
+            present, enabled, health = self.sensor_bits()
+            remaining = -1 if self._propellant_fraction is None else round(self._propellant_fraction * 100)
+            send(mav.sys_status_encode(present, enabled, health, 0, _UINT16_MAX, -1, remaining, 0,
+                                       min(self.refused_total(), _UINT16_MAX), 0, 0, 0, 0))
+        elif msg_id == mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS:
+            if self._propellant_fraction is None:
+                return False
+            send(mav.battery_status_encode(0, mavlink2.MAV_BATTERY_FUNCTION_PROPULSION, mavlink2.MAV_BATTERY_TYPE_UNKNOWN,
+                                           _INT16_MAX, [_UINT16_MAX] * 10, -1, -1, -1,
+                                           round(self._propellant_fraction * 100), 0,
+                                           mavlink2.MAV_BATTERY_CHARGE_STATE_OK))
+        elif msg_id == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
+            roll, pitch, yaw = quat_to_euler(s.att_q_wxyz)
+            send(mav.attitude_encode(time_boot_ms(s.t_us), roll, pitch, yaw, *self._rates))
+        elif msg_id == mavlink2.MAVLINK_MSG_ID_VFR_HUD:
+            vn, ve, vd = s.vel_ned_mps
+            _, _, yaw = quat_to_euler(s.att_q_wxyz)
+            throttle = 0 if self._throttle_fraction is None else round(self._throttle_fraction * 100)
+            send(mav.vfr_hud_encode(math.sqrt(vn * vn + ve * ve + vd * vd), math.hypot(vn, ve),
+                                    round(math.degrees(yaw)) % 360, throttle,
+                                    self.params.origin_alt_m - s.pos_ned_m[2], -vd))
+        elif msg_id == mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            send(mav.extended_sys_state_encode(mavlink2.MAV_VTOL_STATE_UNDEFINED, PHASE_ENCODING[self.phase].landed_state))
+        else:
+            return False
+        return True
+
+    def _send_global_position(self, s: VehicleState) -> None:
+        p = self.params
         n, e, d = s.pos_ned_m
-        lat0 = math.radians(p.origin_lat_deg)
-        lat = p.origin_lat_deg + math.degrees(n / p.planet_radius_m)
-        lon = p.origin_lon_deg + math.degrees(e / (p.planet_radius_m * max(math.cos(lat0), 1e-6)))
-        lon = (lon + 180.0) % 360.0 - 180.0
+        lat, lon = self._lat_lon(n, e)
 
         def cm_s(v: float) -> int:
             return max(-_INT16_MAX, min(_INT16_MAX, round(v * 100)))
@@ -394,7 +608,7 @@ class VehicleLink:
         _, _, yaw = quat_to_euler(s.att_q_wxyz)
         hdg = round(math.degrees(yaw) * 100) % 36000
         self._autopilot.send(
-            mav.global_position_int_encode(
+            self._mav.global_position_int_encode(
                 time_boot_ms(s.t_us),
                 round(lat * 1e7),
                 round(lon * 1e7),
@@ -404,33 +618,74 @@ class VehicleLink:
                 hdg,
             )
         )
-        remaining = -1 if self._propellant_fraction is None else round(self._propellant_fraction * 100)
-        self._autopilot.send(mav.sys_status_encode(0, 0, 0, 0, _UINT16_MAX, -1, remaining, 0, 0, 0, 0, 0, 0))
+
+    def _lat_lon(self, n: float, e: float) -> tuple[float, float]:
+        p = self.params
+        lat0 = math.radians(p.origin_lat_deg)
+        lat = p.origin_lat_deg + math.degrees(n / p.planet_radius_m)
+        lon = p.origin_lon_deg + math.degrees(e / (p.planet_radius_m * max(math.cos(lat0), 1e-6)))
+        return lat, (lon + 180.0) % 360.0 - 180.0
+
+    def _send_home(self) -> None:
+        """HOME_POSITION: the local origin on the surface datum (the reference of GLOBAL_POSITION_INT's relative_alt)."""
+        p = self.params
         self._autopilot.send(
-            mav.battery_status_encode(
-                0,
-                mavlink2.MAV_BATTERY_FUNCTION_PROPULSION,
-                mavlink2.MAV_BATTERY_TYPE_UNKNOWN,
-                _INT16_MAX,
-                [_UINT16_MAX] * 10,
-                -1, -1, -1,
-                remaining,
-                0,
-                mavlink2.MAV_BATTERY_CHARGE_STATE_OK,
-            )
+            self._mav.home_position_encode(round(p.origin_lat_deg * 1e7), round(p.origin_lon_deg * 1e7),
+                                           round(p.origin_alt_m * 1000), 0.0, 0.0, 0.0, (1.0, 0.0, 0.0, 0.0),
+                                           0.0, 0.0, 0.0, max(0, self._t_us))
         )
-        self._autopilot.send(
-            mav.named_value_int_encode(time_boot_ms(s.t_us), SIM_REFUSED_COUNT_NAME.encode(),
-                                       clamp_int32(self.refused_total()))
-        )
+
+    def sensor_bits(self) -> tuple[int, int, int]:
+        """SYS_STATUS (present, enabled, health) of the lander's subsystems as they are now.
+
+        Present: the IMU, the radar altimeter and the Doppler velocity radar,
+        attitude control, the descent and steering controllers, the engines,
+        the pre-flight checks, and the AVGS (obstacle avoidance) once its
+        HEARTBEAT has been heard. Enabled: the sensors always; the controllers
+        and engines in flight; steering while the AVGS's setpoints are
+        followed; the AVGS while its guidance is active. Healthy: everything
+        without an error (MAVLink's 1 is healthy, present or not); the
+        altimeter has an error while it gives no reading, the engines once the
+        propellant is gone in flight, the AVGS in FALLBACK or when its
+        HEARTBEAT is older than 3 s.
+        """
+        s = self._state
+        phase = self.phase
+        flying = phase not in (DescentPhase.PREFLIGHT, DescentPhase.LANDED)
+        present = SENSOR_IMU | SENSOR_ALTIMETER | SENSOR_VELOCITY_RADAR | CONTROL_ATTITUDE | CONTROL_DESCENT \
+            | CONTROL_STEERING | ENGINES | PREARM
+        enabled = SENSOR_IMU | SENSOR_ALTIMETER | SENSOR_VELOCITY_RADAR | PREARM
+        health = ALL_HEALTHY
+        if flying:
+            enabled |= CONTROL_ATTITUDE | CONTROL_DESCENT | ENGINES
+            if self._propellant_fraction is not None and self._propellant_fraction <= 0.0:
+                health &= ~ENGINES
+        if phase is DescentPhase.GUIDED:
+            enabled |= CONTROL_STEERING
+        if s is None or s.alt_agl_m is None:
+            health &= ~SENSOR_ALTIMETER
+        hb = self._fsw_heartbeat
+        if hb is not None:
+            present |= AVOIDANCE
+            if avgs_mode_active(hb.custom_mode):
+                enabled |= AVOIDANCE
+            age_s = self.fsw_heartbeat_age_s()
+            if hb.custom_mode == AvgsMode.FALLBACK or (age_s is not None and age_s > _FSW_SILENT_S):
+                health &= ~AVOIDANCE
+        return present, enabled, health
 
     def send_status_text(self, text: str, severity: Severity = Severity.INFO) -> None:
         """A STATUSTEXT from the autopilot (simulator events), to both links; long texts in chunks."""
         chunks = split_status_text(text)
         text_id = 0
         if len(chunks) > 1:
-            self._text_id = self._text_id % 0xFFFF + 1
-            text_id = self._text_id
+            # Ids of their own, never the flight software's last: a ground station that keeps one chunk buffer
+            # per system (MAVSDK) would otherwise join a relayed text to the original it follows.
+            self._text_id = self._text_id % 0x7FFF + 1
+            text_id = 0x8000 | self._text_id
+            if text_id == self._fsw_text_id:
+                self._text_id = self._text_id % 0x7FFF + 1
+                text_id = 0x8000 | self._text_id
         for seq, chunk in enumerate(chunks):
             self._autopilot.send(self._mav.statustext_encode(int(severity), chunk.encode("ascii"), text_id, seq))
 
@@ -524,10 +779,13 @@ class VehicleLink:
             if self._gcs is not None:
                 self._gcs.forward(packet, authentic=True)  # the flight software's, as this link checked it
                 self._forwarded += 1
-            self._handle_request(msg)
+            self._serve_safely(msg, "fsw")
             typed = self._decode_safely("fsw", msg)
             if typed is not None:
                 self._inbox.append(typed)
+                if isinstance(typed, StatusText) and self._gcs is not None and self.params.relay_fsw_text:
+                    with self._to("gcs"):  # the decisions, also as the autopilot's own texts
+                        self.send_status_text(typed.text, typed.severity)
         if self._gcs is not None:
             for msg in self._gcs.receive():
                 got = True
@@ -542,7 +800,7 @@ class VehicleLink:
                     self._forwarded += 1
                 else:
                     self._gcs_held_back += 1  # unsigned for a signed flight-software link: it would refuse it
-                self._handle_request(msg)
+                self._serve_safely(msg, "gcs")
                 if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
                     if not self.params.gcs_steering:
                         self._refuse("gcs", "steering_off", msg)
@@ -613,6 +871,7 @@ class VehicleLink:
             self._commands = _replace(self._commands, gimbal=cmd)
             return cmd
         if kind == "STATUSTEXT":
+            self._fsw_text_id = int(msg.id)
             text = self._texts.add(src, msg.id, msg.chunk_seq, _text(msg.text))
             return StatusText(text, Severity(min(max(int(msg.severity), 0), 7))) if text is not None else None
         if kind == "DEBUG_FLOAT_ARRAY" and _text(msg.name) == SCORES_ARRAY_NAME:
@@ -648,38 +907,175 @@ class VehicleLink:
         self._commands = _replace(self._commands, bias_velocity=bias)
         return bias
 
-    def _handle_request(self, msg: Any) -> None:
-        """Answer what a ground station or the flight software asks of the vehicle's components."""
+    def _serve_safely(self, msg: Any, link: str) -> None:
+        try:
+            self._serve(msg, link)
+        except Exception as exc:  # noqa: BLE001 - one request must never stop the simulator
+            self._refuse(link, "decode_error", msg)
+            log.warning("%s from %d/%d could not be answered: %s", msg.get_type(), msg.get_srcSystem(),
+                        msg.get_srcComponent(), exc)
+
+    def _own_components(self) -> set[int]:
+        p = self.params
+        return {p.autopilot_component_id, p.gimbal_component_id, p.camera_component_id} - {0}
+
+    def _serve(self, msg: Any, link: str) -> None:
+        """Answer what the link's sender asks of the vehicle's components, on that link.
+
+        Requests for the flight software's component are its own to answer
+        (the router passes them on); those for component 0 are answered once,
+        by the autopilot.
+        """
         kind = msg.get_type()
-        if kind == "TIMESYNC" and msg.tc1 == 0:
-            self._autopilot.send(self._mav.timesync_encode(max(1, self._t_us * 1000), msg.ts1))
+        p = self.params
+        ap = p.autopilot_component_id
+        with self._to(link):
+            if kind == "TIMESYNC":
+                if msg.tc1 == 0:
+                    self._served[link]["timesync"] += 1
+                    self._autopilot.send(self._mav.timesync_encode(max(1, self._t_us * 1000), msg.ts1))
+                return
+            if kind in COMMAND_KINDS:
+                cmd = command_of(msg)
+                if cmd is not None and addressed(cmd, p.system_id, self._own_components()):
+                    self._served[link]["command"] += 1
+                    self._answer_command(cmd)
+                return
+            if self._param_service.for_us(msg):
+                self._answer_param(msg, link)
+                return
+            if is_ping_request(msg, p.system_id, ap):
+                self._served[link]["ping"] += 1
+                answer_ping(self._autopilot, msg)
+                return
+            if is_ftp_request(msg, p.system_id, ap, broadcast=True):
+                self._served[link]["ftp"] += 1
+                refuse_ftp(self._autopilot, msg)
+                return
+            if kind.startswith("MISSION_") and int(getattr(msg, "target_system", -1)) in (0, p.system_id) \
+                    and int(getattr(msg, "target_component", -1)) in (0, ap):
+                self._answer_mission(msg, kind, link)
+
+    def _answer_param(self, msg: Any, link: str) -> None:
+        """The PARAM protocol on the autopilot; a set only from the flight software or an authorised ground station."""
+        if link == "fsw":
+            authorised = True  # only the flight software's identity reaches here on that link
+        else:
+            authorised = self._gcs is not None and (self._gcs.authenticated(msg) or self.params.gcs_param_set)
+        in_flight = self._state is None or not self._state.landed
+        out = self._param_service.handle(msg, authorised=authorised, in_flight=in_flight)
+        if out is None:
             return
-        if kind != "COMMAND_LONG" or msg.target_system != self.params.system_id:
-            return
-        ours = {self.params.autopilot_component_id, self.params.gimbal_component_id, self.params.camera_component_id} - {0}
-        if msg.target_component not in ours:
-            return
+        self._served[link][f"param_{out.kind}"] += 1
+        if out.refusal is not None:
+            self._refuse(link, out.refusal.value, msg)
+            log.warning("%s link: %s refused: %s", link, msg.get_type(), out.why)
+            if (msg.get_type() == "PARAM_SET" and out.refusal is not SetRefusal.UNKNOWN
+                    and self._refusal_texts.allow()):
+                self.send_status_text(f"PARAM_SET refused: {out.why}", Severity.WARNING)
+        elif out.change is not None:
+            self.params = self._param_table.params
+            c = out.change
+            log.info("%s link: parameter %s set to %s (was %s)", link, c.name, c.new, c.old)
+            self.send_status_text(f"parameter {c.name} = {c.new} {c.unit}".rstrip())
+
+    def _answer_mission(self, msg: Any, kind: str, link: str) -> None:
+        """The mission protocol of a vehicle that flies no mission: an empty list, and no uploads."""
         src = (msg.get_srcSystem(), msg.get_srcComponent())
-        wants_camera_info = (
-            msg.command == mavlink2.MAV_CMD_REQUEST_CAMERA_INFORMATION
-            or (msg.command == mavlink2.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == mavlink2.MAVLINK_MSG_ID_CAMERA_INFORMATION)
+        mission_type = int(getattr(msg, "mission_type", 0)) & 0xFF
+        mav = self._mav
+        if kind == "MISSION_REQUEST_LIST":
+            self._autopilot.send(mav.mission_count_encode(src[0], src[1], 0, mission_type))
+        elif kind == "MISSION_COUNT":
+            result = mavlink2.MAV_MISSION_ACCEPTED if int(msg.count) == 0 else mavlink2.MAV_MISSION_UNSUPPORTED
+            self._autopilot.send(mav.mission_ack_encode(src[0], src[1], result, mission_type))
+        elif kind == "MISSION_CLEAR_ALL":
+            self._autopilot.send(mav.mission_ack_encode(src[0], src[1], mavlink2.MAV_MISSION_ACCEPTED, mission_type))
+        elif kind in ("MISSION_REQUEST", "MISSION_REQUEST_INT"):
+            self._autopilot.send(mav.mission_ack_encode(src[0], src[1], mavlink2.MAV_MISSION_INVALID_SEQUENCE,
+                                                        mission_type))
+        elif kind in ("MISSION_ITEM", "MISSION_ITEM_INT"):
+            self._autopilot.send(mav.mission_ack_encode(src[0], src[1], mavlink2.MAV_MISSION_UNSUPPORTED, mission_type))
+        else:
+            return
+        self._served[link]["mission"] += 1
+
+    def _answer_command(self, cmd: Command) -> None:
+        """COMMAND_ACK (and what was asked for) from the component addressed; the autopilot for component 0."""
+        p = self.params
+        camera_info = (
+            cmd.command == mavlink2.MAV_CMD_REQUEST_CAMERA_INFORMATION
+            or (cmd.command == mavlink2.MAV_CMD_REQUEST_MESSAGE
+                and requested_message_id(cmd) == mavlink2.MAVLINK_MSG_ID_CAMERA_INFORMATION)
         )
-        if wants_camera_info and self._camera is not None and msg.target_component == self.params.camera_component_id:
+        if camera_info and self._camera is not None and cmd.target_component in (0, p.camera_component_id):
             cam = self._camera
-            cam.send(cam.mav.command_ack_encode(msg.command, mavlink2.MAV_RESULT_ACCEPTED, 0, 0, src[0], src[1]))
-            w, h = self.params.camera_resolution_px
+            send_ack(cam, cmd, mavlink2.MAV_RESULT_ACCEPTED)
+            w, h = p.camera_resolution_px
             nan = float("nan")
             cam.send(
                 cam.mav.camera_information_encode(
                     time_boot_ms(self._t_us), list(b"AVGS".ljust(32, b"\0")), list(b"image dissector (sim)".ljust(32, b"\0")),
-                    0, nan, nan, nan, w, h, 0, 0, 0, b"", self.params.gimbal_component_id, 0,
+                    0, nan, nan, nan, w, h, 0, 0, 0, b"", p.gimbal_component_id, 0,
                 )
             )
             return
-        comp = {self.params.gimbal_component_id: self._gimbal, self.params.camera_component_id: self._camera}.get(
-            msg.target_component, self._autopilot
-        ) or self._autopilot
-        comp.send(comp.mav.command_ack_encode(msg.command, mavlink2.MAV_RESULT_UNSUPPORTED, 0, 0, src[0], src[1]))
+        if cmd.target_component not in (0, p.autopilot_component_id):
+            comp = self._gimbal if cmd.target_component == p.gimbal_component_id else self._camera
+            send_ack(comp or self._autopilot, cmd, mavlink2.MAV_RESULT_UNSUPPORTED)
+            return
+        ap = self._autopilot
+        if cmd.command == mavlink2.MAV_CMD_REQUEST_MESSAGE:
+            wanted = requested_message_id(cmd)
+            can = wanted is not None and (wanted in (*STREAM_IDS, mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                                     mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+                                                     mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE))
+            if not can or wanted is None:
+                send_ack(ap, cmd, mavlink2.MAV_RESULT_DENIED)
+            elif (self._state is None and wanted not in (mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
+                                                         mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                                         mavlink2.MAVLINK_MSG_ID_HEARTBEAT)) or (
+                    wanted == mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS and self._propellant_fraction is None):
+                send_ack(ap, cmd, mavlink2.MAV_RESULT_TEMPORARILY_REJECTED)  # nothing to tell yet
+            else:
+                send_ack(ap, cmd, mavlink2.MAV_RESULT_ACCEPTED)
+                self._send_message(wanted)
+        elif cmd.command == mavlink2.MAV_CMD_GET_HOME_POSITION:
+            send_ack(ap, cmd, mavlink2.MAV_RESULT_ACCEPTED)
+            self._send_home()
+        elif cmd.command == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            send_ack(ap, cmd, mavlink2.MAV_RESULT_ACCEPTED)
+            send_autopilot_version(ap, VEHICLE_CAPABILITIES)
+        elif cmd.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
+            send_ack(ap, cmd, self._set_interval(cmd))
+        elif cmd.command == mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL:
+            wanted = requested_message_id(cmd)
+            if wanted is None:
+                send_ack(ap, cmd, mavlink2.MAV_RESULT_DENIED)
+            else:
+                send_ack(ap, cmd, mavlink2.MAV_RESULT_ACCEPTED)
+                ap.send(self._mav.message_interval_encode(wanted, self.interval_us(wanted)))
+        elif cmd.command in (mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM):
+            send_ack(ap, cmd, mavlink2.MAV_RESULT_DENIED)  # the descent flies itself: no mode or arming from outside
+        else:
+            send_ack(ap, cmd, mavlink2.MAV_RESULT_UNSUPPORTED)
+
+    def _set_interval(self, cmd: Command) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for a ground-station stream (the state set's rate is not a ground station's)."""
+        wanted = requested_message_id(cmd)
+        raw = cmd.param(2)
+        if wanted is None or wanted not in STREAM_IDS or not math.isfinite(raw):
+            return int(mavlink2.MAV_RESULT_DENIED)
+        if raw == 0:
+            self._intervals_us.pop(wanted, None)
+        elif raw == -1:
+            self._intervals_us[wanted] = -1
+        elif MIN_STREAM_INTERVAL_US <= raw <= MAX_STREAM_INTERVAL_US:
+            self._intervals_us[wanted] = int(raw)
+        else:
+            return int(mavlink2.MAV_RESULT_DENIED)
+        self._next_stream_us.pop(wanted, None)
+        return int(mavlink2.MAV_RESULT_ACCEPTED)
 
     # -- views -----------------------------------------------------------------
 
@@ -708,7 +1104,10 @@ class VehicleLink:
     def stats(self) -> LinkStats:
         """Counters of the flight-software link (the ground-station link in `extra`)."""
         extra = {"cycle_timeouts": self._cycle_timeouts, "tlog_records": self._tlog.count if self._tlog else 0,
-                 "stale_markers": self._stale_markers, "refused_total": self.refused_total()}
+                 "stale_markers": self._stale_markers, "refused_total": self.refused_total(),
+                 "refusal_texts_suppressed": self._refusal_texts.suppressed}
+        for link, served in self._served.items():
+            extra.update({f"{link}_served_{k}": v for k, v in sorted(served.items())})
         if self._gcs is not None:
             extra.update(gcs_rx_packets=self._gcs.rx_packets, gcs_rx_bad=self._gcs.rx_bad,
                          gcs_tx_packets=self._gcs.tx_packets, gcs_tx_dropped=self._gcs.tx_dropped,

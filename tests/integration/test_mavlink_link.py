@@ -481,7 +481,7 @@ def test_router_shows_both_components_to_a_ground_station(udp_listener: socket.s
         msgs, raw = _gcs_packets(udp_listener, seen_all)
         hb = {(m.get_srcSystem(), m.get_srcComponent()): m for m in msgs if m.get_type() == "HEARTBEAT"}
         assert hb[(1, 196)].type == mavlink2.MAV_TYPE_ONBOARD_CONTROLLER
-        assert hb[(1, 1)].type == mavlink2.MAV_TYPE_ROCKET and hb[(1, 1)].autopilot == mavlink2.MAV_AUTOPILOT_GENERIC
+        assert hb[(1, 1)].type == mavlink2.MAV_TYPE_ROCKET and hb[(1, 1)].autopilot == mavlink2.MAV_AUTOPILOT_PX4
         assert hb[(1, 154)].type == mavlink2.MAV_TYPE_GIMBAL and hb[(1, 100)].type == mavlink2.MAV_TYPE_CAMERA
         st = next(m for m in msgs if m.get_type() == "STATUSTEXT")
         assert (st.text, st.severity, st.get_srcComponent()) == ("cycle 1: site r2c0", mavlink2.MAV_SEVERITY_INFO, 196)
