@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from avgs_fsw.camera.registry import create_from_spec
+from avgs_fsw.camera.registry import open_checked
 from avgs_fsw.core.guidance import Commands, GuidanceParams, GuidanceState, altitude_m
 from avgs_fsw.core.vehicle import VehicleState
 from avgs_fsw.errors import AvgsError, ParamError
@@ -77,11 +77,14 @@ def load_config(path: Path | None = None, overrides: Iterable[str] = ()) -> FswC
 
 def run_fsw(mavlink_url: str, camera_spec: str, config: FswConfig,
             events_path: Path | None = None, signing_key: bytes | None = None,
-            max_wall_s: float | None = None) -> int:
-    """Open the link and the camera, run the executive until landed or stopped, close both."""
+            max_wall_s: float | None = None, checkpoint: Path | None = None) -> int:
+    """Open the link and the camera, run the executive until landed or stopped, close both.
+
+    With `checkpoint`, the guidance state is saved there after every cycle and, if the file is
+    there at start and recent, resumed from (a flight software restarted mid-descent).
+    """
     # The camera first: the link's heartbeat tells the vehicle the flight software is ready.
-    camera = create_from_spec(camera_spec)
-    camera.open()
+    camera = open_checked(camera_spec)
     try:
         link = FswLink(mavlink_url, params=config.link, signing_key=signing_key)
     except BaseException:
@@ -90,7 +93,8 @@ def run_fsw(mavlink_url: str, camera_spec: str, config: FswConfig,
     events = open_events(events_path)
     try:
         designator = HazardOracle.from_file(config.oracle) if config.oracle.mask else None
-        execu = Executive(link, camera, config.guidance, config.executive, events, designator=designator)
+        execu = Executive(link, camera, config.guidance, config.executive, events, designator=designator,
+                          checkpoint=checkpoint)
 
         def _stop(signum: int, frame: object) -> None:
             log.info("signal %d: stopping", signum)
@@ -216,8 +220,7 @@ def serve_fsw(mavlink_url: str, camera_spec: str, base: Mapping[str, Any] | None
             replies.write(json.dumps(obj, separators=(",", ":"), default=str) + "\n")
             replies.flush()
 
-    camera = create_from_spec(camera_spec)
-    camera.open()
+    camera = open_checked(camera_spec)
     control = _Control(requests)
     oracles: dict[tuple[str, float, float, str], HazardOracle] = {}
 

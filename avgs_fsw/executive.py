@@ -31,6 +31,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -53,6 +54,7 @@ from avgs_fsw.core.guidance import (
 )
 from avgs_fsw.core.navfilter import PositionFilter
 from avgs_fsw.core.scan import Scan, ScanRequest
+from avgs_fsw.core.snapshot import SnapshotError, from_plain, to_plain
 from avgs_fsw.core.vehicle import VehicleState
 from avgs_fsw.link.mavlink import FswLink
 from avgs_fsw.link.messages import (
@@ -63,6 +65,8 @@ from avgs_fsw.link.messages import (
     Scores,
     Severity,
 )
+from avgs_fsw.link.modes import avgs_mode
+from avgs_fsw.link.param_table import guidance_param_table
 from avgs_fsw.params import param
 
 log = logging.getLogger(__name__)
@@ -85,6 +89,18 @@ class ExecutiveParams:
                                  doc="vehicle time past a boundary without a position for it: wait this "
                                      "long (wall time) for the position before the cycle runs on the old "
                                      "state (the rest of the state set may arrive first)")
+    vehicle_timeout_s: float = param(0.0, unit="s", min=0.0, max=1.0e6,
+                                     doc="no vehicle message for this long (wall time): give up and exit with "
+                                         "status 4 (0: keep waiting, as a hardware bench may want)")
+    resume_max_age_s: float = param(30.0, unit="s", min=0.0, max=3600.0,
+                                    doc="a checkpoint at most this much vehicle time older than the first "
+                                        "vehicle state is resumed from (a restart mid-descent); older ones "
+                                        "are ignored")
+
+
+VEHICLE_GONE = 4
+"""Exit status of the flight software that gave up waiting for its vehicle (`vehicle_timeout_s`)."""
+CHECKPOINT_VERSION = 1
 
 
 class SiteDesignator(Protocol):
@@ -131,8 +147,12 @@ class Executive:
     def __init__(self, link: FswLink, camera: CameraDriver, guidance: GuidanceParams,
                  params: ExecutiveParams | None = None, events: IO[str] | None = None,
                  wall_clock: Callable[[], float] = time.monotonic,
-                 designator: SiteDesignator | None = None, on_cycle: CycleHook | None = None) -> None:
+                 designator: SiteDesignator | None = None, on_cycle: CycleHook | None = None,
+                 checkpoint: Path | None = None) -> None:
         self.link = link
+        self.checkpoint = checkpoint
+        self._resume = _read_checkpoint(checkpoint) if checkpoint is not None else None
+        self._vehicle_gone = False
         self.designator = designator
         # a designator that judges footprints instead (avgs_fsw.oracle in its judge role) tells the step so
         self._judge = getattr(designator, "footprint_judge", None)
@@ -158,6 +178,9 @@ class Executive:
         self._stale_seen_s: float | None = None
         if guidance.nav_filter_tau_s > 0.0:
             link.position_filter = PositionFilter(guidance.nav_filter_tau_s)
+        # The guidance parameters are served over MAVLink; accepted sets apply from the next cycle.
+        self._param_table = guidance_param_table(guidance)
+        link.serve_params(self._param_table)
 
     # -- the loop ---------------------------------------------------------------
 
@@ -180,15 +203,18 @@ class Executive:
             self.spin_once()
             if self.landed and self.params.exit_when_landed:
                 break
+            if self._vehicle_gone:
+                break
             if max_wall_s is not None and self._clock() - start > max_wall_s:
                 log.warning("stopping: %.1f s of wall time elapsed", max_wall_s)
                 break
         self._write({"kind": "stop", **self.summary()})
-        return 0
+        return VEHICLE_GONE if self._vehicle_gone else 0
 
     def spin_once(self) -> None:
         """Read the link once and run a cycle if vehicle time has crossed a boundary."""
-        self.link.poll(self.params.poll_s)
+        # a lost link is waited for without spinning: longer polls, still woken by the first datagram
+        self.link.poll(max(self.params.poll_s, 0.1) if self._link_lost else self.params.poll_s)
         rx = self.link.stats.rx_packets
         now_s = self._clock()
         if rx != self._rx_seen:
@@ -197,9 +223,21 @@ class Executive:
             if self._link_lost:
                 self._link_lost = False
                 self._say(Event(self.link.vehicle_time_us or 0, "link", "vehicle link back"))
+        silent_s = now_s - self._last_rx_s
+        timeout = self.params.vehicle_timeout_s
+        if timeout > 0 and silent_s > timeout:
+            log.error("no vehicle for %.1f s (vehicle_timeout_s): giving up", silent_s)
+            self._say(Event(self.link.vehicle_time_us or 0, "link", f"no vehicle for {silent_s:.1f} s: giving up"),
+                      severity=Severity.ERROR)
+            self._vehicle_gone = True
+            return
         state = self.link.latest_state()
         if state is None:
+            if not self._link_lost and silent_s > self.params.link_timeout_s:
+                self._lose_link(silent_s)  # never heard, or gone before a whole state came
             return
+        if self._resume is not None:
+            self._resume_from(state)
         t_us = state.t_us
         if self._next_us is not None and t_us < self._next_us - 2 * self._cycle_us:
             # the link follows a vehicle clock that went back (a reboot): so do the boundaries
@@ -251,6 +289,7 @@ class Executive:
             self.stats.missed_cycles += overrun_cycles
             self._say(Event(t_us, "overrun", f"cycle {k} started {overrun_cycles} period(s) late",
                             {"missed": overrun_cycles}), severity=Severity.WARNING)
+        self._take_param_changes(t_us, int(k))
         scan: Scan | None = None
         t_scan: float | None = None
         if self._outstanding is not None:
@@ -278,6 +317,7 @@ class Executive:
                                                    self.guidance.steering)
         self.state, cmds, events = step(self.state, GuidanceInputs(t_us, vehicle, scan, designated, self._judge),
                                         self.guidance)
+        self.link.set_guidance_mode(avgs_mode(self.state.mode))
         if cmds.pip_ne_m is not None:
             self._last_pip, self._last_t_go_s = cmds.pip_ne_m, cmds.time_to_go_s
         step_ms = (time.perf_counter() - t0) * 1e3
@@ -294,8 +334,20 @@ class Executive:
         rec = CycleRecord(int(k), int(t_us), self.state.mode.name.lower(), overrun_cycles,
                           int(scan.frame_counter) if scan is not None else None, step_ms, latency_ms)
         self._write({"kind": "cycle", **asdict(rec), "commands": _commands_json(cmds)})
+        self._save_checkpoint(int(k), int(t_us))
         if self.on_cycle is not None:
             self.on_cycle(int(k), int(t_us), vehicle, cmds, self.state)
+
+    def _take_param_changes(self, t_us: int, k: int) -> None:
+        """Use the parameters ground stations set since the last cycle (a new frozen object), and say so."""
+        changes = self._param_table.take_changes()
+        if not changes:
+            return
+        self.guidance = self._param_table.params
+        for c in changes:
+            unit = f" {c.unit}" if c.unit not in ("", "1") else ""
+            self._say(Event(t_us, "param", f"parameter {c.name} = {c.new}{unit} (was {c.old}{unit}) from cycle {k}",
+                            {"name": c.name, "key": c.key, "old": c.old, "new": c.new}))
 
     def _send(self, k: int, t_us: int, cmds: Commands) -> None:
         if cmds.bias_vel_ne_mps is not None:
@@ -325,14 +377,45 @@ class Executive:
                                                f"{request.request_id}: {why}",
                         {"request_id": request.request_id, "frames": new, "by": "camera"}))
 
+    def _resume_from(self, state: VehicleState) -> None:
+        """At the first vehicle state: take up the checkpointed guidance if it is recent enough, else start anew."""
+        saved, self._resume = self._resume, None
+        assert saved is not None
+        t_saved, guidance_state = saved
+        age_s = (state.t_us - t_saved) / _US
+        if not 0.0 <= age_s <= self.params.resume_max_age_s or guidance_state.mode is Mode.LANDED:
+            self._say(Event(state.t_us, "resume", f"checkpoint {age_s:+.1f} s old not resumed: guidance starts anew"))
+            return
+        self.state = guidance_state
+        self._outstanding = guidance_state.outstanding
+        self._say(Event(state.t_us, "resume", f"resumed {guidance_state.mode.name} from the checkpoint "
+                                              f"{age_s:.1f} s old (site {guidance_state.site_ne_m})",
+                        {"age_s": age_s, "mode": guidance_state.mode.value}), severity=Severity.NOTICE)
+
+    def _save_checkpoint(self, k: int, t_us: int) -> None:
+        """The guidance state after cycle k, so a flight software started again resumes it (atomic rename)."""
+        if self.checkpoint is None:
+            return
+        data = {"version": CHECKPOINT_VERSION, "cycle": k, "t_us": t_us, "state": to_plain(self.state)}
+        tmp = self.checkpoint.with_name(f".{self.checkpoint.name}.tmp")
+        try:
+            tmp.write_text(json.dumps(data, separators=(",", ":")))
+            os.replace(tmp, self.checkpoint)
+        except OSError as exc:
+            log.warning("checkpoint %s not written: %s", self.checkpoint, exc)
+
     def _lose_link(self, silent_s: float) -> None:
         self._link_lost = True
         self.stats.link_losses += 1
+        log.warning("vehicle link lost: silent for %.1f s%s", silent_s,
+                    f" (giving up after {self.params.vehicle_timeout_s:g} s)" if self.params.vehicle_timeout_s
+                    else " (waiting for it)")
         t_us = self.link.vehicle_time_us or 0
         self._say(Event(t_us, "link", f"vehicle link lost: silent for {silent_s:.1f} s"),
                   severity=Severity.WARNING)
         # Step with no vehicle state: the guidance falls back and commands no steering on old data.
         self.state, cmds, events = step(self.state, GuidanceInputs(t_us, None, None), self.guidance)
+        self.link.set_guidance_mode(avgs_mode(self.state.mode))
         self._outstanding = None
         self._send(t_us // self._cycle_us, t_us, cmds)
         for ev in events:
@@ -396,6 +479,25 @@ def pose_at_exposure(scan: Scan, vehicle: VehicleState, guidance: GuidanceParams
 def _refused_frames(camera: Any) -> int:
     """How many frames a driver has refused so far (its DriverCounters), 0 if it does not count."""
     return int(getattr(getattr(camera, "counters", None), "rejected_frames", 0) or 0)
+
+
+def _read_checkpoint(path: Path) -> tuple[int, GuidanceState] | None:
+    """(vehicle time, guidance state) of a checkpoint file, None if there is none or it cannot be used."""
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        log.warning("checkpoint %s unreadable, not resumed: %s", path, exc)
+        return None
+    try:
+        if not isinstance(data, dict) or data.get("version") != CHECKPOINT_VERSION:
+            raise SnapshotError(f"version {data.get('version') if isinstance(data, dict) else None!r}, "
+                                f"this flight software reads {CHECKPOINT_VERSION}")
+        return int(data["t_us"]), from_plain(GuidanceState, data["state"])
+    except (SnapshotError, KeyError, TypeError, ValueError) as exc:
+        log.warning("checkpoint %s not resumed: %s", path, exc)
+        return None
 
 
 def _rejections(camera: Any) -> dict[str, int]:

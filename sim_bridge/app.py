@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from avgs_fsw.camera.recording import recording_render
 from avgs_fsw.core.rotation import quat_conjugate, quat_to_euler, rotate
 from avgs_fsw.core.scan import Scan, ScanRequest
 from avgs_fsw.core.vehicle import VehicleState
@@ -319,11 +320,16 @@ class SimOptions:
     """Signing key of the ground-station link (None: unsigned)."""
     gcs_steering: bool = False
     """Take bias setpoints from the ground-station link too (off: only the flight software steers)."""
+    gcs_param_set: bool = False
+    """Honour PARAM_SET from an unsigned ground-station link (off: only a signing ground station sets parameters)."""
 
 
-def open_vehicle_link(opts: SimOptions, tlog_path: Path | None) -> VehicleLink:
-    """The vehicle's MAVLink link for one run, with the options' keys and steering policy."""
-    params = dataclasses.replace(VehicleLinkParams(), gcs_steering=opts.gcs_steering)
+def open_vehicle_link(opts: SimOptions, tlog_path: Path | None, scenario: Scenario | None = None) -> VehicleLink:
+    """The vehicle's MAVLink link for one run, with the options' keys and policies (and the scenario's phases)."""
+    params = dataclasses.replace(VehicleLinkParams(), gcs_steering=opts.gcs_steering, gcs_param_set=opts.gcs_param_set)
+    if scenario is not None:  # the phases the autopilot announces: the contour's final phase, the bias timeout
+        params = dataclasses.replace(params, terminal_alt_m=scenario.lander.contour.const_velocity_alt_m,
+                                     guided_timeout_s=scenario.run.bias_timeout_s)
     return VehicleLink(opts.mavlink_url, opts.gcs_url, params=params, tlog_path=tlog_path,
                        signing_key=opts.signing_key, gcs_signing_key=opts.gcs_signing_key)
 
@@ -354,10 +360,10 @@ def run_sim(world: World, opts: SimOptions, progress: Callable[[dict[str, Any]],
     info = info_from_camera_params(sc.camera)
     render: Callable[[ScanRequest], Scan] = world.render
     if opts.scans_dir is not None:
-        render = _saving(world.render, opts.scans_dir)
+        render = recording_render(world.render, opts.scans_dir, info)
     server = CameraServer(render, info, CameraServerOptions(vehicle=opts.vehicle_id, config=opts.zenoh_config,
                                                             listen=opts.zenoh_listen))
-    link = open_vehicle_link(opts, opts.tlog_path)
+    link = open_vehicle_link(opts, opts.tlog_path, sc)
     try:
         server.start(threaded=not opts.lockstep)
         record = fly(world, link, server, opts, stop, progress, wall0)
@@ -392,7 +398,8 @@ def fly(world: World, link: VehicleLink, server: CameraServer, opts: SimOptions,
     # Wait for the flight software to be there (its heartbeat), serving the camera meanwhile.
     deadline = time.monotonic() + sc.run.connect_timeout_s
     first = world.vehicle_state()
-    link.publish_state(first, force=True, propellant_fraction=_fuel(world))
+    link.publish_state(first, force=True, propellant_fraction=_fuel(world),
+                       throttle_fraction=_throttle(world))
     while link.fsw_heartbeat is None and not stop.flag:
         link.pump(0.02)
         server.poll(0.0)
@@ -415,7 +422,8 @@ def fly(world: World, link: VehicleLink, server: CameraServer, opts: SimOptions,
             landed_cycles += 1
             if landed_cycles > opts.landed_cycles:
                 break
-        link.publish_state(world.vehicle_state(), force=True, propellant_fraction=_fuel(world))
+        link.publish_state(world.vehicle_state(), force=True, propellant_fraction=_fuel(world),
+                           throttle_fraction=_throttle(world))
         if opts.lockstep:
             ok = link.wait_for_cycle_marker(k, sc.run.lockstep_timeout_s, t_us=t_us,
                                             on_idle=lambda: server.poll(0.001))
@@ -472,7 +480,8 @@ def _integrate(world: World, link: VehicleLink, server: CameraServer, t_end_s: f
                 link.pump(lag)
             _apply_commands(world, link)
         if world.lander.state.t_s < t_end_s - 1e-9:
-            link.publish_state(world.vehicle_state(), propellant_fraction=_fuel(world))
+            link.publish_state(world.vehicle_state(), propellant_fraction=_fuel(world),
+                               throttle_fraction=_throttle(world))
         link.pump(0.0)
         server.poll(0.0)
 
@@ -493,22 +502,15 @@ def _apply_commands(world: World, link: VehicleLink) -> None:
         world.point_gimbal(g.pitch_rad, g.yaw_rad, g.yaw_in_earth_frame)
 
 
+def _throttle(world: World) -> float:
+    """Thrust over the engines' full thrust (VFR_HUD's throttle)."""
+    full_n = 3.0 * world.scenario.lander.engine_max_thrust_n
+    return world.lander.state.thrust_n / full_n if full_n > 0 else 0.0
+
+
 def _fuel(world: World) -> float:
     p = world.scenario.lander.propellant_kg
     return world.lander.state.propellant_kg / p if p > 0 else 0.0
-
-
-def _saving(render: Callable[[ScanRequest], Scan], out: Path) -> Callable[[ScanRequest], Scan]:
-    out.mkdir(parents=True, exist_ok=True)
-
-    def wrapped(request: ScanRequest) -> Scan:
-        scan = render(request)
-        np.savez_compressed(out / f"scan_{scan.frame_counter:04d}.npz", subframes=scan.subframes,
-                            t_exposure_us=scan.t_exposure_us, request_id=request.request_id,
-                            center_tan=np.array(request.center_tan), half_width_tan=request.half_width_tan)
-        return scan
-
-    return wrapped
 
 
 def _record(world: World, report: TouchdownReport | None, stats: SimStats, reason: str,
@@ -661,10 +663,10 @@ def _serve_one(req: dict[str, Any], scenario_for: Callable[[str, list[str]], Sce
     server.poll(0.0)
     render: Callable[[ScanRequest], Scan] = world.render
     if req.get("scans"):
-        render = _saving(world.render, Path(req["scans"]))
+        render = recording_render(world.render, Path(req["scans"]), info_from_camera_params(scenario.camera))
     tlog = Path(req["tlog"]) if req.get("tlog") else None
     run_opts = dataclasses.replace(opts, tlog_path=tlog, result_path=None, scans_dir=None)
-    link = open_vehicle_link(opts, tlog)
+    link = open_vehicle_link(opts, tlog, scenario)
     try:
         server.render = render
         reply({"id": rid, "status": "ready", "setup_s": time.perf_counter() - wall0})

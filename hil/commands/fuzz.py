@@ -47,6 +47,25 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
+def _check_landing(args: argparse.Namespace) -> None:
+    """The landing's seed, mode, scenario, key and directory, before anything is created or flown."""
+    from hil.commands.checks import output_dir
+    from hil.keys import signing_keys
+    from hil.sil import MODES
+    from sim_bridge.scenario import ScenarioError, load_scenario
+
+    if args.seed < 0:
+        raise UsageError(f"--seed {args.seed}: must be non-negative")
+    if args.mode not in MODES:
+        raise UsageError(f"--mode {args.mode!r}: unknown (known: {', '.join(MODES)})")
+    try:
+        load_scenario(args.scenario)
+    except ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+    signing_keys(args)
+    output_dir("--out", args.out)
+
+
 def run(args: argparse.Namespace) -> int:
     if args.target == "landing":
         from hil.fuzz import FuzzPlan, fuzz_landing
@@ -56,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
                 raise UsageError(f"--{name.replace('_', '-')} {getattr(args, name)}: must be non-negative")
         if args.rate <= 0:
             raise UsageError(f"--rate {args.rate}: must be positive")
+        _check_landing(args)
         plan = FuzzPlan(framed=args.framed, random_bytes=args.random_bytes, rate_per_s=args.rate,
                         rogue_queries=args.rogue_queries, seed=args.fuzz_seed)
         result = fuzz_landing(args.out, scenario=args.scenario, seed=args.seed, mode=args.mode, plan=plan,

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from avgs_fsw.params import parse_overrides
+from hil.commands.checks import output_dir, output_file
 from hil.errors import UsageError
 from hil.keys import add_signing_arguments, signing_keys
 from sim_bridge.app import SimOptions, World, run_sim
@@ -55,15 +56,46 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    key, gcs_key = signing_keys(args)  # a bad key file is refused before anything opens
-    overrides = parse_overrides(args.overrides)
-    scenario = load_scenario(args.scenario, overrides)
+def _check_endpoint(endpoint: str) -> None:
+    proto, sep, address = endpoint.partition("/")
+    if not sep or not proto or not address:
+        raise UsageError(f"--zenoh-listen {endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447")
+
+
+def _check_arguments(args: argparse.Namespace, gcs: str | None) -> None:
+    """The links, endpoints, ids and output paths, before the scenario is built or anything opened."""
+    from avgs_fsw.camera.zenoh_driver import camera_keys
+    from avgs_fsw.errors import AvgsError
+    from avgs_fsw.link.mavlink import parse_link_url
+
+    for option, url in (("--mavlink", args.mavlink), ("--gcs", gcs)):
+        if url is None:
+            continue
+        try:
+            parse_link_url(url)
+        except AvgsError as exc:
+            raise UsageError(f"{option} {url!r}: {exc}") from None
+    for endpoint in args.zenoh_listen or ():
+        _check_endpoint(endpoint)
+    try:
+        camera_keys(args.vehicle_id)
+    except AvgsError as exc:
+        raise UsageError(f"--vehicle-id: {exc}") from None
     if args.seed < 0:
         raise UsageError(f"--seed {args.seed}: must be non-negative")
     if args.surface_seed is not None and args.surface_seed < 0:
         raise UsageError(f"--surface-seed {args.surface_seed}: must be non-negative")
+    output_file("--tlog", args.tlog)
+    output_file("--result", args.result)
+    output_dir("--scans", args.scans)
+
+
+def run(args: argparse.Namespace) -> int:
     gcs = None if args.gcs.lower() == "none" else args.gcs
+    _check_arguments(args, gcs)
+    key, gcs_key = signing_keys(args)  # a bad key file is refused before anything opens
+    overrides = parse_overrides(args.overrides)
+    scenario = load_scenario(args.scenario, overrides)
     zenoh_config = ""
     if args.zenoh_config is not None:
         if not args.zenoh_config.is_file():
