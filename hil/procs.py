@@ -8,6 +8,8 @@ happened, and removes the Zenoh shared-memory segments they left.
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import functools
 import logging
 import os
 import signal
@@ -88,6 +90,20 @@ class Child:
         return "\n".join(text[-lines:])
 
 
+def die_with_parent(parent_pid: int | None = None) -> None:
+    """In a child before exec: be killed (SIGKILL) when the process that started it goes, whatever killed it.
+
+    Linux's PR_SET_PDEATHSIG: a supervisor that is itself killed -9 leaves no
+    program flying on its own. Elsewhere this does nothing (the process group
+    and the supervisor's own signal handlers still stop the children).
+    """
+    with contextlib.suppress(Exception):
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        if parent_pid is not None and os.getppid() != parent_pid:  # it went before the call
+            os.kill(os.getpid(), signal.SIGKILL)
+
+
 def python_command(module_args: Sequence[str]) -> list[str]:
     """The command that runs `avgs ARGS` with this interpreter (no reliance on PATH)."""
     return [sys.executable, "-m", "hil", *module_args]
@@ -127,6 +143,7 @@ class Supervisor:
             start_new_session=True,
             env=full_env,
             cwd=cwd,
+            preexec_fn=functools.partial(die_with_parent, os.getpid()),
         )
         child = Child(name, popen, log_path, log_file)
         self.children.append(child)

@@ -1,0 +1,133 @@
+"""The fault relay on real UDP sockets: what it drops, delays, duplicates and blacks out, and that it is seeded."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from hil.errors import UsageError
+from hil.faults import DatagramRelay, FaultSpec, parse_fault_spec
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def test_specs_parse_and_bad_ones_name_the_key() -> None:
+    s = parse_fault_spec("loss=0.3,delay_ms=20,seed=4")
+    assert (s.up_loss, s.down_loss, s.delay_ms, s.seed) == (0.3, 0.3, 20.0, 4)
+    assert parse_fault_spec("loss=0.1,loss_up=0.5").up_loss == 0.5
+    assert parse_fault_spec("kill_fsw_alt_m=400,restart_after_s=1").kill_fsw_alt_m == 400.0
+    assert parse_fault_spec("none") == FaultSpec() and parse_fault_spec("") == FaultSpec()
+    assert parse_fault_spec(s.to_text()) == s
+    for bad, word in (("loss=2", "loss=2 is outside 0..1"), ("los=0.1", "unknown key 'los'"),
+                      ("loss", "not key=value"), ("loss=x", "not a number"), ("loss=0.1,loss=0.2", "twice"),
+                      ("blackout_s=5", "needs blackout_alt_m"), ("restart_after_s=1", "needs kill_fsw_alt_m"),
+                      ("delay_ms=nan", "outside")):
+        with pytest.raises(UsageError, match=word):
+            parse_fault_spec(bad)
+
+
+class _Ends:
+    """A vehicle socket and a flight-software socket joined through a relay."""
+
+    def __init__(self, spec: FaultSpec) -> None:
+        self.vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.vehicle.bind(("127.0.0.1", 0))
+        self.vehicle.settimeout(0.05)
+        self.relay = DatagramRelay(self.vehicle.getsockname(), spec).start()
+        self.fsw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.fsw.bind(("127.0.0.1", 0))
+        self.fsw.connect(("127.0.0.1", self.relay.fsw_port))
+        self.fsw.settimeout(0.05)
+        self.mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def up(self, payloads: list[bytes]) -> list[bytes]:
+        got: list[bytes] = []
+        for i in range(0, len(payloads), 100):  # in batches the socket buffers hold
+            for p in payloads[i:i + 100]:
+                self.fsw.send(p)
+            got += _drain(self.vehicle, 100)
+        return got
+
+    def close(self) -> None:
+        self.relay.stop()
+        self.vehicle.close()
+        self.fsw.close()
+
+
+def _drain(sock: socket.socket, most: int) -> list[bytes]:
+    """What arrives until a quiet moment (at most twice `most` datagrams)."""
+    got: list[bytes] = []
+    while len(got) < 2 * most:
+        try:
+            got.append(sock.recv(65535))
+        except TimeoutError:
+            break
+    return got
+
+
+def _packets(n: int) -> list[bytes]:
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=196)
+    return [mav.named_value_int_encode(i, b"AVGS_CYC", i).pack(mav) for i in range(n)]
+
+
+def test_loss_drops_about_the_fraction_asked_and_the_same_datagrams_every_time() -> None:
+    packets = _packets(2000)
+    kept = []
+    for _ in range(2):
+        ends = _Ends(parse_fault_spec("loss=0.3,seed=9"))
+        try:
+            got = ends.up(packets)
+            kept.append({bytes(p[10:]) for p in got})
+            assert ends.relay.stats.up.lost + len(got) == len(packets)
+        finally:
+            ends.close()
+    assert 0.25 < 1 - len(kept[0]) / len(packets) < 0.35
+    assert kept[0] == kept[1]  # seeded from the content: the same datagrams are lost
+    ends = _Ends(parse_fault_spec("loss=0.3,seed=10"))
+    try:
+        assert {bytes(p[10:]) for p in ends.up(packets)} != kept[0]
+    finally:
+        ends.close()
+
+
+def test_duplicates_and_one_way_loss() -> None:
+    ends = _Ends(parse_fault_spec("duplicate=1,loss_down=1"))
+    try:
+        got = ends.up(_packets(50))
+        assert len(got) == 100 and ends.relay.stats.up.duplicated == 50
+        ends.vehicle.sendto(b"\xfdhello", ("127.0.0.1", ends.relay._veh_sock.getsockname()[1]))
+        time.sleep(0.1)
+        assert _drain(ends.fsw, 1) == [] and ends.relay.stats.down.lost == 1
+    finally:
+        ends.close()
+
+
+def test_a_blackout_starts_at_the_height_and_lasts_its_vehicle_time() -> None:
+    ends = _Ends(parse_fault_spec("blackout_s=3,blackout_alt_m=400"))
+    relay_addr = ("127.0.0.1", ends.relay._veh_sock.getsockname()[1])
+    try:
+        ends.fsw.send(b"hello")  # the relay learns where the flight software is
+        _drain(ends.vehicle, 1)
+        passed = []
+        for t in range(10):  # one second of vehicle time each, from 500 m down 30 m a second
+            alt = 500.0 - 30.0 * t
+            msg = ends.mav.altitude_encode(t * 1_000_000, alt, alt, alt, alt, alt, alt).pack(ends.mav)
+            ends.vehicle.sendto(msg, relay_addr)
+            passed.append(bool(_drain(ends.fsw, 1)))
+        # 410 m at t=3 still passes; 380 m at t=4 starts it; t=4,5,6 dark; t=7 through again
+        assert passed == [True, True, True, True, False, False, False, True, True, True]
+        assert ends.relay.stats.blackouts[0]["start_t_s"] == 4.0
+    finally:
+        ends.close()
+
+
+def test_delay_holds_datagrams_without_losing_them() -> None:
+    ends = _Ends(parse_fault_spec("delay_ms=50,jitter_ms=20,reorder=0.5"))
+    try:
+        got = ends.up(_packets(100))
+        assert len(got) == 100 and ends.relay.stats.up.reordered > 0
+    finally:
+        ends.close()
