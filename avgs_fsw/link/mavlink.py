@@ -135,6 +135,8 @@ GIMBAL_FLAGS_VEHICLE_YAW = (
 )
 
 DEFAULT_BAUD = 115200
+UDP_READ_MAX = 4096
+"""Datagrams one read takes from a UDP socket: under a flood the work of a poll stays bounded."""
 _UDP_MAX = 65535
 _STREAM_OUT_MAX_BYTES = 1 << 20
 
@@ -393,7 +395,7 @@ class UdpTransport(Transport):
 
     def read_from(self) -> list[tuple[bytes, Address | None]]:
         out: list[tuple[bytes, Address | None]] = []
-        while True:
+        while len(out) < UDP_READ_MAX:  # under a flood, the rest waits in the socket for the next poll
             try:
                 data, addr = self._sock.recvfrom(_UDP_MAX)
             except (BlockingIOError, InterruptedError):
@@ -407,6 +409,7 @@ class UdpTransport(Transport):
                 self.foreign_datagrams += 1  # queued before connect(): not the destination's
                 continue
             out.append((data, source))
+        return out
 
     def _expire(self, now: float) -> None:
         for addr, last_s in list(self._peers.items()):
@@ -692,7 +695,8 @@ class TlogWriter:
     MAVProxy does); times never go backwards.
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, flush_period_s: float = 1.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.path = os.fspath(path)
         try:
             self._file = open(self.path, "wb", buffering=1 << 16)  # noqa: SIM115 - closed in close()
@@ -700,13 +704,21 @@ class TlogWriter:
             raise LinkError(f"cannot write the telemetry log {self.path!r}: {exc.strerror}") from exc
         self._last_us = 0
         self.count = 0
+        self._clock = clock
+        self._flush_period_s = flush_period_s
+        self._flushed_s = clock()
 
     def write(self, packet: bytes, t_unix_us: int, link: int = 0) -> None:
+        """One record; what is buffered reaches the file at least every `flush_period_s` (a kill loses at most that)."""
         t = max(int(t_unix_us) & ~3, self._last_us & ~3)
         self._last_us = t
         self._file.write(struct.pack(">Q", t | (link & 3)))
         self._file.write(packet)
         self.count += 1
+        now = self._clock()
+        if now - self._flushed_s >= self._flush_period_s:
+            self._file.flush()
+            self._flushed_s = now
 
     def flush(self) -> None:
         self._file.flush()
