@@ -102,6 +102,8 @@ class SilOptions:
     """A Zenoh JSON5 config both programs read first (TLS, user/password, access control)."""
     camera_connect: tuple[str, ...] = ()
     """More Zenoh endpoints the flight software's camera connects to (a shared mesh; hil.fuzz puts a rogue there)."""
+    gcs_param_set: bool = False
+    """Let the ground station set parameters over an unsigned link, on both programs (off: signed only)."""
     fault: str | None = None
     """Faults to inject (hil.faults: `key=value,...`, e.g. `loss=0.3` or `kill_fsw_alt_m=400,restart_after_s=1`)."""
     camera: str | None = None
@@ -366,7 +368,8 @@ def run_sil(opts: SilOptions, progress: Callable[[str, bool], None] | None = Non
     check_camera_at_start(camera)
     out = prepare_run_dir(opts.out or default_run_dir(opts.scenario, opts.seed, opts.mode))
     fsw_toml = out / "fsw.toml"
-    fsw_toml.write_text(to_toml({"guidance": guidance, "executive": executive}))
+    fsw_toml.write_text(to_toml({"guidance": guidance, "executive": executive,
+                                 **({"link": {"gcs_param_set": True}} if opts.gcs_param_set else {})}))
     load_config(fsw_toml)
     (out / "scenario.json").write_text(json.dumps(
         {"scenario": scenario.to_mapping(), "seed": opts.seed, "mode": opts.mode,
@@ -393,6 +396,7 @@ def run_sil(opts: SilOptions, progress: Callable[[str, bool], None] | None = Non
         *(["--scans", str(out / "scans")] if record_scans else []),
         *(["--vehicle-id", vehicle] if vehicle else []),
         *[a for o in sim_overrides for a in ("--set", o)], *key_args, *gcs_key_args, *zenoh_args,
+        *(["--gcs-param-set"] if opts.gcs_param_set else []),
     ])
     injector = FaultInjector(faults, vehicle_port=mav_port, zenoh_endpoint=endpoint) if faults.any else None
     fsw_url = injector.fsw_mavlink_url if injector is not None else f"udpout:127.0.0.1:{mav_port}"

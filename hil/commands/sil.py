@@ -35,6 +35,9 @@ def register(sub: Any) -> None:
                    help="the flight software's camera driver (see avgs drivers), e.g. "
                         "replay:path=RUN/scans to fly a recorded landing again (with its --seed); default: the "
                         "scenario's [camera] driver, else the simulated camera over Zenoh")
+    p.add_argument("--gcs-param-set", action="store_true",
+                   help="let the ground station set parameters over an unsigned link (off: a signed "
+                        "ground-station link only; docs/security.md)")
     p.add_argument("--fault", default=None, metavar="KEY=VALUE,...",
                    help="inject faults on the real wires (docs/reliability.md), e.g. loss=0.3 or "
                         "kill_fsw_alt_m=400,restart_after_s=1; keys: " + ", ".join(FAULT_KEYS))
@@ -51,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
                       out=out, gcs_url=None if args.gcs.lower() == "none" else args.gcs,
                       overrides=tuple(args.overrides), timeout_s=args.timeout, plots=not args.no_plots,
                       signing_key_file=args.signing_key_file, gcs_signing_key_file=args.gcs_signing_key_file,
-                      zenoh_config=args.zenoh_config, camera=args.camera, fault=args.fault)
+                      zenoh_config=args.zenoh_config, camera=args.camera, fault=args.fault,
+                      gcs_param_set=args.gcs_param_set)
     summary = fly(opts)
     return 3 if summary.get("verdict") == "aborted" else 0
 

@@ -49,6 +49,9 @@ def register(sub: Any) -> None:
     p.add_argument("--gcs-steering", action="store_true",
                    help="accept bias setpoints from the ground-station link too (off: only the flight software "
                         "steers the vehicle)")
+    p.add_argument("--gcs-param-set", action="store_true",
+                   help="honour the ground station's unsigned PARAM_SET on the vehicle's parameters (off: only a "
+                        "signed ground-station link may set them; docs/security.md)")
     p.add_argument("--serve", action="store_true",
                    help="fly one landing per request read from stdin (JSON lines), answering on stdout, "
                         "keeping the process, its camera server and its surfaces between landings "
@@ -108,7 +111,8 @@ def run(args: argparse.Namespace) -> int:
                                 zenoh_listen=tuple(args.zenoh_listen or ["tcp/127.0.0.1:7447"]),
                                 vehicle_id=args.vehicle_id, lockstep=True, zenoh_config=zenoh_config,
                                 linger_s=0.2 if gcs is not None else 0.0, signing_key=key,
-                                gcs_signing_key=gcs_key, gcs_steering=args.gcs_steering)
+                                gcs_signing_key=gcs_key, gcs_steering=args.gcs_steering,
+                      gcs_param_set=args.gcs_param_set)
         return serve_sim(args.scenario, list(args.overrides), serve_opts, report_pose=args.report_pose)
     world = World(scenario, args.seed, report_pose=args.report_pose, surface_seed=args.surface_seed)
     opts = SimOptions(mavlink_url=args.mavlink, gcs_url=gcs,
@@ -116,7 +120,8 @@ def run(args: argparse.Namespace) -> int:
                       vehicle_id=args.vehicle_id, lockstep=args.lockstep, tlog_path=args.tlog,
                       zenoh_config=zenoh_config,
                       result_path=args.result, scans_dir=args.scans, signing_key=key,
-                      gcs_signing_key=gcs_key, gcs_steering=args.gcs_steering)
+                      gcs_signing_key=gcs_key, gcs_steering=args.gcs_steering,
+                      gcs_param_set=args.gcs_param_set)
 
     def progress(p: dict[str, Any]) -> None:
         print(json.dumps({"progress": p}), file=sys.stderr, flush=True)

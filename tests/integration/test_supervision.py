@@ -108,3 +108,15 @@ def test_a_vehicle_that_is_gone_is_said_and_given_up_on(tmp_path: Path) -> None:
     text = (tmp_path / "fsw.log").read_text()
     assert rc == 4, text
     assert "vehicle link lost" in text and "giving up" in text and "Traceback" not in text
+
+
+def test_gcs_param_set_reaches_both_programs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                             avgs_cache_dir: Path) -> None:
+    import tomllib
+
+    monkeypatch.setenv("AVGS_CACHE_DIR", str(avgs_cache_dir))
+    s = run_sil(SilOptions(seed=0, overrides=FAST, out=tmp_path / "p", gcs_url=None, plots=False, save_scans=False,
+                           gcs_param_set=True))
+    assert s["failure"] is None
+    config = tomllib.loads((tmp_path / "p" / "fsw.toml").read_text())
+    assert config["link"]["gcs_param_set"] is True
