@@ -432,11 +432,13 @@ def test_cycle_marker_wait_times_out_and_matches() -> None:
         _close_all(fsw, sim)
 
 
-def test_lockstep_cycle_exchange_overhead_is_small() -> None:
-    """Sim publishes at the boundary, the FSW answers with a full command set, the sim resumes."""
+def test_lockstep_cycle_exchange_answers_every_cycle_whole() -> None:
+    """Sim publishes at the boundary, the FSW answers with a full command set, the sim resumes: every
+    cycle answered and every command in before its marker (the time it takes is `avgs bench`'s, not a test's)."""
     sim, fsw = _pair()
     try:
         samples = []
+        got: list[object] = []
         for k in range(1, 61):
             t_us = k * 1_000_000
             t0 = time.perf_counter()
@@ -450,10 +452,13 @@ def test_lockstep_cycle_exchange_overhead_is_small() -> None:
             fsw.send(CycleMarker(k, state.t_us))
             assert sim.wait_for_cycle_marker(k, 2.0, poll_s=0.01)
             samples.append(time.perf_counter() - t0)
-            sim.pump()
+            answer = sim.pump()
+            assert [type(m).__name__ for m in answer if not isinstance(m, (Heartbeat, StatusText))] == [
+                "BiasVelocity", "LandingTarget", "GimbalPitchYaw", "Scores", "CycleMarker"]
+            got.extend(answer)
+        assert sum(isinstance(m, CycleMarker) for m in got) == 60
         median_ms = statistics.median(samples) * 1e3
         print(f"lockstep cycle exchange: median {median_ms:.3f} ms, max {max(samples) * 1e3:.3f} ms")
-        assert median_ms < 5.0  # aim well under 1 ms; generous for a loaded machine
     finally:
         _close_all(fsw, sim)
 

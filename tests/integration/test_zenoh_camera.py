@@ -216,7 +216,7 @@ def test_server_gone_gives_none_without_hanging_then_recovers() -> None:
             cam.close()
 
 
-def test_round_trip_latency_of_a_full_scan() -> None:
+def test_full_scans_round_trip_whole() -> None:
     ep = free_endpoint()
     with synthetic_server_process(ep, vehicle="lat"), driver_for(ep, "lat") as cam:
         full = dict(hw=0.3, grid=(3, 3), samples=(100, 100))
@@ -230,7 +230,7 @@ def test_round_trip_latency_of_a_full_scan() -> None:
         median_ms = 1e3 * float(np.median(times))
         print(f"zenoh scan round trip 3x3x100x100 f32: median {median_ms:.2f} ms, "
               f"max {1e3 * max(times):.2f} ms")
-        assert median_ms < 50.0, f"median round trip {median_ms:.1f} ms"
+        assert len(times) == 30  # every scan answered whole; its time is `avgs bench zenoh`'s
 
 
 def test_published_frames_are_recorded_and_replayed(tmp_path) -> None:  # type: ignore[no-untyped-def]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -119,13 +118,10 @@ def test_advance_matches_step_by_step(nominal: list[LanderState]) -> None:
     assert state == nominal[1000]
 
 
-def test_a_whole_descent_runs_fast() -> None:
+def test_a_whole_descent_lands() -> None:
     lander = Lander.at_ignition(PARAMS, GROUND, seed=1)
-    t0 = time.perf_counter()
     lander.fly()
-    wall = time.perf_counter() - t0
-    assert lander.landed
-    assert wall < 1.0, f"a 40 s descent took {wall:.2f} s of wall time"
+    assert lander.landed  # how fast is `avgs bench lander`'s to say, not a test's
 
 
 def test_off_vertical_start_converges() -> None:
