@@ -12,7 +12,10 @@ Zenoh), supervises them, shows progress, and leaves a run directory:
     flight.tlog    the MAVLink telemetry log
     scans/         every scan served (avgs_fsw.camera.recording), replayable
     sim.log, fsw.log
-    summary.json   the result (written last, also when a program failed)
+    state.json     running / finished / failed / aborted (written first and last)
+    fsw.checkpoint.json  the guidance state after the last cycle (a restarted flight software resumes it)
+    faults.json    with --fault: what was asked and what was done (docs/reliability.md)
+    summary.json   the result (written last and atomically, also when a program failed or was stopped)
     *.png          pictures (see hil.plots)
 
 The camera is the simulated one over Zenoh unless `camera` (`--camera
