@@ -32,10 +32,11 @@ def test_specs_parse_and_bad_ones_name_the_key() -> None:
 class _Ends:
     """A vehicle socket and a flight-software socket joined through a relay."""
 
-    def __init__(self, spec: FaultSpec) -> None:
+    def __init__(self, spec: FaultSpec, quiet_s: float = 0.05) -> None:
+        """`quiet_s`: how long a silence ends a read (longer than any delay the spec adds)."""
         self.vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.vehicle.bind(("127.0.0.1", 0))
-        self.vehicle.settimeout(0.05)
+        self.vehicle.settimeout(quiet_s)
         self.relay = DatagramRelay(self.vehicle.getsockname(), spec).start()
         self.fsw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.fsw.bind(("127.0.0.1", 0))
@@ -49,6 +50,10 @@ class _Ends:
             for p in payloads[i:i + 100]:
                 self.fsw.send(p)
             got += _drain(self.vehicle, 100)
+        quiet = self.vehicle.gettimeout()
+        self.vehicle.settimeout(max(quiet or 0.0, 0.5))  # the last ones, however busy the machine
+        got += _drain(self.vehicle, len(payloads))
+        self.vehicle.settimeout(quiet)
         return got
 
     def close(self) -> None:
@@ -125,7 +130,7 @@ def test_a_blackout_starts_at_the_height_and_lasts_its_vehicle_time() -> None:
 
 
 def test_delay_holds_datagrams_without_losing_them() -> None:
-    ends = _Ends(parse_fault_spec("delay_ms=50,jitter_ms=20,reorder=0.5"))
+    ends = _Ends(parse_fault_spec("delay_ms=50,jitter_ms=20,reorder=0.5"), quiet_s=0.5)
     try:
         got = ends.up(_packets(100))
         assert len(got) == 100 and ends.relay.stats.up.reordered > 0
