@@ -21,16 +21,12 @@ import numpy.typing as npt
 
 from avgs_fsw.camera.contract import ClauseSkipped, ContractRig, RigFactory
 from avgs_fsw.core.scan import ScanRequest
+from hil.procs import free_port
 
 RAMP_TFV_DEG = 60.0
 RAMP_T = math.tan(math.radians(RAMP_TFV_DEG) / 2.0)
 IMAGE_W, IMAGE_H = 640, 480
 
-
-def _free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def ramp_means(request: ScanRequest) -> npt.NDArray[np.float64]:
@@ -60,7 +56,7 @@ def zenoh_rig(workdir: Path) -> Iterator[ContractRig]:
     """The synthetic ramp camera server as a separate process on a free loopback port."""
     from sim_bridge.camera_server import synthetic_server_process
 
-    endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port(kind=socket.SOCK_STREAM)}"
     with synthetic_server_process(endpoint, vehicle="contract",
                                   args=["--tfv-deg", str(RAMP_TFV_DEG)]) as proc:
 

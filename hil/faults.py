@@ -37,17 +37,16 @@ import socket
 import struct
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from hil.errors import UsageError
+from hil.procs import free_port
 
 log = logging.getLogger(__name__)
 
 _MAVLINK2_MAGIC = 0xFD
-_ID_ALTITUDE = 141
-_ID_LOCAL_POSITION_NED = 32
 
 
 @dataclass(frozen=True, slots=True)
@@ -522,19 +521,6 @@ class ScanProxy:
             pass
 
 
-def describe_keys() -> str:
-    """The fault keys, one per line, for --help texts and docs."""
-    return "\n".join(f"  {k} ({u or 'integer'}, {lo:g}..{hi:g}): {doc}" for k, (u, lo, hi, doc) in FAULT_KEYS.items())
-
-
-def spec_from_json(d: Mapping[str, Any] | None) -> FaultSpec:
-    """A FaultSpec from its JSON form (what a campaign stores)."""
-    if not d:
-        return FaultSpec()
-    known = {f.name for f in fields(FaultSpec)}
-    return FaultSpec(**{k: v for k, v in d.items() if k in known})
-
-
 # --------------------------------------------------------------------------- a run's faults, wired
 
 
@@ -564,7 +550,7 @@ class FaultInjector:
         self.proxy: ScanProxy | None = None
         self._proxy_endpoint = zenoh_endpoint
         if spec.needs_proxy:
-            port = proxy_port or _free_tcp_port()
+            port = proxy_port or free_port(kind=socket.SOCK_STREAM)
             self._proxy_endpoint = f"tcp/127.0.0.1:{port}"
             self.proxy = ScanProxy(vehicle_id, zenoh_endpoint, self._proxy_endpoint, spec)
 
@@ -644,8 +630,3 @@ class FaultInjector:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
-
-def _free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])

@@ -27,12 +27,14 @@ import struct
 import threading
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
+
+from hil.procs import free_port
 
 log = logging.getLogger(__name__)
 
@@ -324,7 +326,7 @@ def fuzz_landing(out: Path, *, scenario: str = "paper-digital", seed: int = 0, m
     gcs_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs_sock.bind(("127.0.0.1", 0))
     gcs_port = gcs_sock.getsockname()[1]
-    rogue_port = _free_tcp_port()
+    rogue_port = free_port(kind=socket.SOCK_STREAM)
     rogue = RogueCamera("lander1", listen=[f"tcp/127.0.0.1:{rogue_port}"], answer=plan.rogue_replies)
     stop = threading.Event()
     sent: dict[str, Any] = {}
@@ -355,8 +357,8 @@ def fuzz_landing(out: Path, *, scenario: str = "paper-digital", seed: int = 0, m
                         addr = _first_sender(sock, stop)
                         if addr is None:
                             return
-                    sent[name] = blast(sock, addr, traffic.mixed(plan.framed, plan.random_bytes),
-                                       rate_per_s=plan.rate_per_s, max_s=timeout_s, stop=stop).__dict__
+                    sent[name] = asdict(blast(sock, addr, traffic.mixed(plan.framed, plan.random_bytes),
+                                              rate_per_s=plan.rate_per_s, max_s=timeout_s, stop=stop))
                 t = threading.Thread(target=go, daemon=True)
                 t.start()
                 workers.append(t)
@@ -416,11 +418,6 @@ def _first_sender(sock: socket.socket, stop: threading.Event) -> tuple[str, int]
         return (str(addr[0]), int(addr[1]))
     return None
 
-
-def _free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 # --------------------------------------------------------------------------- straight at the links
@@ -514,9 +511,8 @@ def fuzz_links(datagrams: int, *, framed_fraction: float = 0.5, seed: int = 0, s
     result = {
         "signed": signed, "wall_s": wall, "sent": sent, "exceptions": {k: len(v) for k, v in errors.items()},
         "first_exceptions": {k: v[:3] for k, v in errors.items()}, "genuine": genuine,
-        "flight_software": {"stats": fsw_target.stats.__dict__ if hasattr(fsw_target.stats, "__dict__")
-                            else str(fsw_target.stats), "integrity": fsw_target.integrity()},
-        "vehicle": {"stats": str(vehicle_target.stats), "integrity": vehicle_target.integrity()},
+        "flight_software": {"stats": asdict(fsw_target.stats), "integrity": fsw_target.integrity()},
+        "vehicle": {"stats": asdict(vehicle_target.stats), "integrity": vehicle_target.integrity()},
     }
     for link in (fsw_target, its_fsw):
         link.close()

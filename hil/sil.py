@@ -642,7 +642,8 @@ def integrity_block(out: Path, signed: bool, gcs_signed: bool) -> dict[str, Any]
         sim = json.loads((out / "sim.json").read_text())
     except (FileNotFoundError, ValueError):
         sim = {}
-    stop: dict[str, Any] = next((e for e in reversed(_read_events(out / "events.jsonl")) if e.get("kind") == "stop"), {})
+    events = _read_events(out / "events.jsonl")
+    stop: dict[str, Any] = next((e for e in reversed(events) if e.get("kind") == "stop"), {})
     sim_side = sim.get("integrity") or {}
     fsw_side = stop.get("integrity") or {}
     disturbances: dict[str, int] = {}
@@ -653,7 +654,6 @@ def integrity_block(out: Path, signed: bool, gcs_signed: bool) -> dict[str, Any]
             disturbances[f"flight_software.camera.{reason}"] = int(n)
     # scan queries the camera served beyond those the flight software made (each cycle's one, answered or not)
     queries = (sim_side.get("camera") or {}).get("queries")
-    events = _read_events(out / "events.jsonl")
     # the flight software's own: every scan a cycle used, every one it waited for in vain, and for each
     # run of it that was killed (a fault) the one it may have had in flight
     starts = sum(1 for e in events if e.get("kind") == "start")

@@ -69,15 +69,10 @@ def _check_arguments(args: argparse.Namespace, gcs: str | None) -> None:
     """The links, endpoints, ids and output paths, before the scenario is built or anything opened."""
     from avgs_fsw.camera.zenoh_driver import camera_keys
     from avgs_fsw.errors import AvgsError
-    from avgs_fsw.link.mavlink import parse_link_url
+    from hil.sil import check_link_url
 
     for option, url in (("--mavlink", args.mavlink), ("--gcs", gcs)):
-        if url is None:
-            continue
-        try:
-            parse_link_url(url)
-        except AvgsError as exc:
-            raise UsageError(f"{option} {url!r}: {exc}") from None
+        check_link_url(option, url)
     for endpoint in args.zenoh_listen or ():
         _check_endpoint(endpoint)
     try:
