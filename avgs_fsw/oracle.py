@@ -27,7 +27,6 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -96,6 +95,8 @@ class HazardOracle:
         self.shape = mask.shape
         safe = np.ascontiguousarray(~mask, dtype=np.uint8)
         # metres from each safe sample to the nearest unsafe one (0 on unsafe ground)
+        import cv2  # only an oracle run needs it
+
         self.clearance_m = cv2.distanceTransform(safe, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * np.float32(spacing_m)
         self.site_ne_m: tuple[float, float] | None = None
 

@@ -47,7 +47,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from avgs_fsw.app import load_config
 from avgs_fsw.errors import AvgsError
 from avgs_fsw.params import merge_mappings
 from hil.errors import HilError, UsageError
@@ -259,9 +258,9 @@ def default_run_dir(scenario: str, seed: int, mode: str) -> Path:
 class Progress:
     """One status line on a terminal (altitude, cycle, decision), plain lines otherwise."""
 
-    def __init__(self, stream: Any = sys.stderr) -> None:
-        self.stream = stream
-        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+    def __init__(self, stream: Any = None) -> None:
+        self.stream = stream if stream is not None else sys.stderr  # the stderr of the call, not of the import
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self._last = 0.0
 
     def update(self, text: str, final: bool = False) -> None:
@@ -373,6 +372,8 @@ def run_sil(opts: SilOptions, progress: Callable[[str, bool], None] | None = Non
     fsw_toml = out / "fsw.toml"
     fsw_toml.write_text(to_toml({"guidance": guidance, "executive": executive,
                                  **({"link": {"gcs_param_set": True}} if opts.gcs_param_set else {})}))
+    from avgs_fsw.app import load_config
+
     load_config(fsw_toml)
     (out / "scenario.json").write_text(json.dumps(
         {"scenario": scenario.to_mapping(), "seed": opts.seed, "mode": opts.mode,
@@ -716,8 +717,24 @@ def _summary(out: Path, opts: SilOptions, wall_s: float, failure: str | None,
         "wall_time_s": wall_s,
         "start": sim.get("start"),
         "failure": failure,
+        # MAVLink sequence gaps as each end counted them (docs/reliability.md): the vehicle of the flight
+        # software's packets, the flight software of the vehicle's (over all its lives)
+        "link_quality": {"vehicle": sim.get("link_quality"),
+                         "flight_software": _fsw_link_quality(events)},
     }
     return summary
+
+
+def _fsw_link_quality(events: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The flight software's link figures summed over its lives (each `stop` record has its own)."""
+    stops = [e.get("link_quality") for e in events if e.get("kind") == "stop" and e.get("link_quality")]
+    if not stops:
+        return None
+    out: dict[str, Any] = {k: sum(int(s.get(k) or 0) for s in stops) for k in ("received", "lost", "late", "silences")}
+    total = out["received"] + out["lost"]
+    out["loss_fraction"] = out["lost"] / total if total > 1 else None
+    out["lives"] = len(stops)
+    return out
 
 
 # --------------------------------------------------------------------------- replaying a recorded landing

@@ -1,9 +1,14 @@
 """The scan recording of a run: every scan a camera served, one `scan_NNNN.npz` file each, replayable.
 
 `avgs sim --scans DIR` (and so every `avgs sil` run, under `scans/`) records
-with `recording_render`, which wraps the simulator's render function. Each
-file is an uncompressed NumPy archive (no pickles) named by the scan's frame
-counter, holding (format version 2):
+with `ScanRecorder`, which wraps the simulator's render function: the scan is
+returned at once (the camera server replies with it) and its file is written
+afterwards on the recorder's writer thread, so a scan's 20 ms or so of
+writing is off the reply's path. `recording_render` is the same recording
+written in the render call itself (for tools and tests that read the files
+straight after). Each file is an uncompressed NumPy archive (no pickles, no
+compression to pay per scan) named by the scan's frame counter, holding
+(format version 2):
 
     format_version       2 (RECORDING_FORMAT_VERSION); files without it are version 1
     scan_format_version  the Scan's format version (avgs_fsw.core.scan.SCAN_FORMAT_VERSION)
@@ -31,17 +36,20 @@ import json
 import logging
 import math
 import os
+import queue
 import re
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from types import TracebackType
 
 import numpy as np
 
 from avgs_fsw.camera.driver import CameraInfo, CameraUnavailableError, FrameError, SampleType
 from avgs_fsw.camera.wire import decode_info, encode_info
 from avgs_fsw.core.scan import SCAN_FORMAT_VERSION, Scan, ScanRequest
+from avgs_fsw.errors import ParamError
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +60,7 @@ CAMERA_FILE = "camera.json"
 SCAN_FILE = re.compile(r"scan_(\d+)\.npz$")
 
 RenderFn = Callable[[ScanRequest], Scan]
+WriteFn = Callable[[Path, Scan, ScanRequest], Path]
 
 
 @dataclass(frozen=True, slots=True)
@@ -199,32 +208,163 @@ def list_scans(directory: Path) -> list[Path]:
     return [p for _, p in sorted(found)]
 
 
-def recording_render(render: RenderFn, directory: Path | str, info: CameraInfo) -> RenderFn:
-    """`render` that also records each scan it returns into `directory` (created), as served for `info`.
-
-    Samples are stored in the described sample type, as the camera server
-    sends them (float samples of an f32 camera as float32). The description
-    goes to `camera.json` once. The simulator's `--scans DIR`.
-    """
+def _open_recording(directory: Path | str, info: CameraInfo) -> Path:
+    """The recording directory (created) with the camera's description in it; CameraUnavailableError if not."""
     out = Path(directory)
     try:
         out.mkdir(parents=True, exist_ok=True)
         write_camera(out, info)
     except OSError as exc:
         raise CameraUnavailableError(f"{out}: cannot record scans here: {exc.strerror or exc}") from None
+    return out
+
+
+def _as_recorded(scan: Scan, want: SampleType) -> Scan:
+    """`scan` with samples of its own (later changes to the caller's arrays do not reach the file), stored in the
+    described sample type (float samples of an f32 camera as float32)."""
+    samples = np.asarray(scan.subframes)
+    if want is SampleType.F32 and samples.dtype.kind == "f":
+        kept = samples.astype(np.float32)  # a copy, whatever the dtype was
+    else:
+        kept = samples.copy()
+    return Scan(scan.request, scan.frame_counter, scan.t_exposure_us, kept, scan.camera_pos_ned_m,
+                scan.camera_q_wxyz, scan.pixel_clock_hz, scan.format_version, dict(scan.extra))
+
+
+def recording_render(render: RenderFn, directory: Path | str, info: CameraInfo) -> RenderFn:
+    """`render` that also records each scan it returns into `directory` (created), as served for `info`.
+
+    The file is written inside the call, before the scan is returned (what a
+    reader that opens the files straight after wants); the simulator records
+    with `ScanRecorder` instead, which writes after the scan is returned. The
+    description goes to `camera.json` once.
+    """
+    out = _open_recording(directory, info)
     lock = threading.Lock()
     want = info.sample_type
 
     def recorded(request: ScanRequest) -> Scan:
         scan = render(request)
-        samples = np.asarray(scan.subframes)
-        kept = scan
-        if want is SampleType.F32 and samples.dtype.kind == "f" and samples.dtype != want.dtype:
-            kept = Scan(scan.request, scan.frame_counter, scan.t_exposure_us, samples.astype(np.float32),
-                        scan.camera_pos_ned_m, scan.camera_q_wxyz, scan.pixel_clock_hz, scan.format_version,
-                        dict(scan.extra))
         with lock:
-            write_scan(out, kept, request)
+            write_scan(out, _as_recorded(scan, want), request)
         return scan
 
     return recorded
+
+
+@dataclass(frozen=True, slots=True)
+class RecorderCounts:
+    """What a `ScanRecorder` did: scans queued, files written, writes that failed, waits on a full queue."""
+
+    queued: int
+    written: int
+    failed: int
+    blocked: int
+
+
+class ScanRecorder:
+    """`render` that records each scan it returns into `directory`, the file written after the scan is returned.
+
+    A call renders, queues a copy of the scan and returns the scan: a writer
+    thread writes the queued scans in order (`write_scan`). The queue holds
+    at most `queue_scans` scans; a call that finds it full waits for room
+    (counted as `blocked`) rather than drop a scan. `flush()` waits until
+    every queued scan is written; `close()` flushes and stops the thread
+    (every close path of its owner must call it: scans still queued when the
+    process ends are lost). A file that cannot be written is logged as an
+    error and counted (`failed`); the scan was served all the same, as it
+    was when the file was written in the render call. After `close()` a call
+    raises CameraUnavailableError.
+    """
+
+    def __init__(self, render: RenderFn, directory: Path | str, info: CameraInfo, *, queue_scans: int = 16,
+                 write: WriteFn = write_scan) -> None:
+        if queue_scans < 1:
+            raise ParamError(f"queue_scans {queue_scans}: must be at least 1")
+        self.render = render
+        self.directory = _open_recording(directory, info)
+        self._want = info.sample_type
+        self._write = write
+        self._queue: queue.Queue[tuple[Scan, ScanRequest] | None] = queue.Queue(maxsize=queue_scans)
+        self._lock = threading.Lock()  # the counts
+        self._put_lock = threading.Lock()  # closing against queuing: nothing is queued after the end marker
+        self._closed = False
+        self._queued = self._written = self._failed = self._blocked = 0
+        self.last_error: str | None = None
+        """The message of the last write that failed (None: none did)."""
+        self._thread = threading.Thread(target=self._drain, name="scan-recorder", daemon=True)
+        self._thread.start()
+
+    def __call__(self, request: ScanRequest) -> Scan:
+        if self._closed:
+            raise CameraUnavailableError(f"{self.directory}: the scan recorder is closed")
+        scan = self.render(request)
+        item = (_as_recorded(scan, self._want), request)
+        with self._put_lock:
+            if self._closed:  # closed while rendering: not served, so not recorded either
+                raise CameraUnavailableError(f"{self.directory}: the scan recorder is closed")
+            try:
+                self._queue.put_nowait(item)
+            except queue.Full:
+                with self._lock:
+                    self._blocked += 1
+                log.warning("scan recorder %s: queue full (%d scans): waiting for the writer",
+                            self.directory, self._queue.maxsize)
+                self._queue.put(item)
+            with self._lock:
+                self._queued += 1
+        return scan
+
+    def _drain(self) -> None:
+        while True:
+            item = self._queue.get()
+            try:
+                if item is None:
+                    return
+                scan, asked = item
+                try:
+                    self._write(self.directory, scan, asked)
+                except Exception as exc:  # noqa: BLE001 - a failed file is counted and said, never ends the writer
+                    message = (f"{self.directory / scan_file_name(scan.frame_counter)}: scan not recorded: "
+                               f"{getattr(exc, 'strerror', None) or exc}")
+                    with self._lock:
+                        self._failed += 1
+                        self.last_error = message
+                    log.error("scan recorder: %s", message)
+                else:
+                    with self._lock:
+                        self._written += 1
+            finally:
+                self._queue.task_done()
+
+    def counts(self) -> RecorderCounts:
+        """Scans queued, written and failed so far, and the calls that waited on a full queue."""
+        with self._lock:
+            return RecorderCounts(self._queued, self._written, self._failed, self._blocked)
+
+    def flush(self) -> None:
+        """Wait until every scan queued so far is written (or has failed)."""
+        self._queue.join()
+
+    def close(self) -> None:
+        """Write every queued scan, then stop the writer thread; idempotent."""
+        with self._put_lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._queue.put(None)  # after every queued scan: the writer ends once they are written
+        self._thread.join()
+        c = self.counts()
+        if c.failed:
+            log.error("scan recorder %s: %d of %d scans not recorded (last: %s)", self.directory, c.failed,
+                      c.queued, self.last_error)
+        else:
+            log.info("scan recorder %s: %d scans recorded (%d waits on a full queue)", self.directory, c.written,
+                     c.blocked)
+
+    def __enter__(self) -> ScanRecorder:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()

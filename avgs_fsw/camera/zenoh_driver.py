@@ -2,18 +2,24 @@
 
 `open()` asks `avgs/<vehicle>/camera/info` for the device description and pins
 the camera session that gave it (its stream id and Zenoh session id); two
-sessions answering is an error. `scan()` sends the encoded request, with a
-fresh random nonce, as the payload of a query on `avgs/<vehicle>/camera/scan`
-and reads every reply until the query ends (at the latest at the timeout).
-A reply is used only if it comes from the pinned session and answers this
-very query: the nonce, request id and request time echoed, exposed at or
-after the request's time and not absurdly later, the raster asked for, the
-placement asked for (or one flagged as adjusted inside the field of view),
-the described sample type, finite samples and pose, a frame counter that
-moved forward. Everything else is refused, counted by reason in `counters`
-and logged, and never stops a good reply from being used. A camera server
-that restarted (the pinned session silent, one new session answering) is
-pinned again. The layouts and checks are in docs/icd-zenoh.md.
+sessions answering is an error. It does not poll: the session opens at once
+(with one endpoint; with several, once Zenoh has tried them all), the
+endpoints are tried every `CONNECT_RETRY_MS` (no back-off: the server is
+most often a program starting beside this one), and the description is
+asked for as soon as Zenoh says a queryable matches the info key.
+
+`scan()` sends the encoded request, with a fresh random nonce, as the
+payload of a query on `avgs/<vehicle>/camera/scan` and reads every reply
+until the query ends (at the latest at the timeout). A reply is used only
+if it comes from the pinned session and answers this very query: the nonce,
+request id and request time echoed, exposed at or after the request's time
+and not absurdly later, the raster asked for, the placement asked for (or
+one flagged as adjusted inside the field of view), the described sample
+type, finite samples and pose, a frame counter that moved forward.
+Everything else is refused, counted by reason in `counters` and logged, and
+never stops a good reply from being used. A camera server that restarted
+(the pinned session silent, one new session answering) is pinned again. The
+layouts and checks are in docs/icd-zenoh.md.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ import json
 import logging
 import math
 import secrets
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -47,6 +54,10 @@ from avgs_fsw.params import param
 log = logging.getLogger(__name__)
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+CONNECT_RETRY_MS = 50
+"""How often a session tries again an endpoint it cannot reach: fixed, no back-off."""
+INFO_RETRY_S = 0.05
+"""How soon `open()` asks again when a queryable matched the info key but no description came."""
 _FORBIDDEN_IN_ID = set("/*$#?\\ ")
 
 
@@ -88,8 +99,10 @@ def zenoh_config(*, mode: str = "peer", connect: Sequence[str] = (), listen: Seq
             cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
         if listen or not config_file or (not scouting and _implicit_listen(cfg)):
             cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
-        # a restarted peer is found again within about a second
-        cfg.insert_json5("connect/retry", "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}")
+        # a peer starting (or restarted) is found within CONNECT_RETRY_MS of listening
+        cfg.insert_json5("connect/retry", json.dumps({"period_init_ms": CONNECT_RETRY_MS,
+                                                      "period_max_ms": CONNECT_RETRY_MS,
+                                                      "period_increase_factor": 1}))
     except (zenoh.ZError, OSError, ValueError) as exc:
         raise DriverSpecError(f"zenoh config: {exc}") from None
     return cfg
@@ -164,6 +177,8 @@ class ZenohCameraDriver:
         self._info: CameraInfo | None = None
         self._pinned: CameraSession | None = None
         self._last_counter: int | None = None
+        self.info_queries = 0
+        """How many description queries were sent (open() sends one once a server matches; more on a retry)."""
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -175,6 +190,11 @@ class ZenohCameraDriver:
         cfg = zenoh_config(mode=o.mode, connect=o.endpoint, listen=o.listen, scouting=o.scouting,
                            shm=o.shm, config_file=o.config)
         try:
+            if len(o.endpoint) == 1 and not o.scouting:
+                # one server to find: open at once, connected or not, and wait below for its description.
+                # (Several endpoints: Zenoh's open waits for them all, so that two servers answering the
+                # first query are both heard.)
+                cfg.insert_json5("open/return_conditions/connect_scouted", "false")
             session = zenoh.open(cfg)
         except zenoh.ZError as exc:
             raise CameraUnavailableError(f"zenoh camera: cannot open a session on {list(o.endpoint)}: {exc}") from None
@@ -192,6 +212,7 @@ class ZenohCameraDriver:
         """Every description answered on the info key within `timeout_s`, by session; and the unusable ones."""
         answers: dict[CameraSession, CameraInfo] = {}
         problems: list[str] = []
+        self.info_queries += 1
         for reply in session.get(self.keys.info, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE):
             zid = _replier_zid(reply)
             if reply.ok is None:
@@ -207,24 +228,48 @@ class ZenohCameraDriver:
         return answers, problems
 
     def _fetch_info(self, session: zenoh.Session, wait_s: float) -> tuple[CameraInfo, CameraSession]:
+        """The one description answered on the info key within `wait_s`, asked for when a queryable matches it."""
         deadline = time.monotonic() + wait_s
-        while True:
-            remaining = deadline - time.monotonic()
-            answers, problems = self._query_info(session, max(min(remaining, 0.5), 0.05))
-            if problems:
-                raise CameraUnavailableError(f"zenoh camera: on {self.keys.info} {problems[0]}")
-            if len(answers) > 1:
-                raise CameraUnavailableError(
-                    f"zenoh camera: {len(answers)} camera sessions answered on {self.keys.info}: "
-                    f"{', '.join(sorted(str(a) for a in answers))}; one camera server per vehicle")
-            if answers:
-                ((pinned, info),) = answers.items()
-                return info, pinned
-            if time.monotonic() >= deadline:
-                raise CameraUnavailableError(
-                    f"zenoh camera: no camera server answered on {self.keys.info} via "
-                    f"{', '.join(self.options.endpoint) or 'scouting'} within {wait_s:g} s")
-            time.sleep(0.05)
+        matched = threading.Event()
+
+        def on_matching(status: zenoh.MatchingStatus) -> None:
+            if status.matching:
+                matched.set()
+
+        try:
+            querier = session.declare_querier(self.keys.info)
+            listener = querier.declare_matching_listener(on_matching)
+        except zenoh.ZError as exc:
+            raise CameraUnavailableError(f"zenoh camera: cannot watch {self.keys.info}: {exc}") from None
+        try:
+            while True:
+                if _matching(querier):
+                    matched.set()
+                heard = matched.wait(max(deadline - time.monotonic(), 0.0))
+                matched.clear()
+                remaining = deadline - time.monotonic()
+                answers, problems = self._query_info(session, max(min(remaining, 0.5), 0.05))
+                if problems:
+                    raise CameraUnavailableError(f"zenoh camera: on {self.keys.info} {problems[0]}")
+                if len(answers) > 1:
+                    raise CameraUnavailableError(
+                        f"zenoh camera: {len(answers)} camera sessions answered on {self.keys.info}: "
+                        f"{', '.join(sorted(str(a) for a in answers))}; one camera server per vehicle")
+                if answers:
+                    ((pinned, info),) = answers.items()
+                    return info, pinned
+                if time.monotonic() >= deadline:
+                    raise CameraUnavailableError(
+                        f"zenoh camera: no camera server answered on {self.keys.info} via "
+                        f"{', '.join(self.options.endpoint) or 'scouting'} within {wait_s:g} s")
+                if heard:  # a queryable matched and gave no description: ask again shortly, or on a change
+                    matched.wait(min(INFO_RETRY_S, max(deadline - time.monotonic(), 0.0)))
+        finally:
+            for entity in (listener, querier):
+                try:
+                    entity.undeclare()
+                except zenoh.ZError as exc:
+                    log.debug("zenoh camera: undeclaring the info watch: %s", exc)
 
     def close(self) -> None:
         """Close the session; idempotent."""
@@ -433,6 +478,12 @@ class ZenohCameraDriver:
         if clock is not None and not (math.isfinite(clock) and clock > 0.0):
             return "pose", f"frame for request {rid} carries pixel clock {clock} Hz: finite and positive needed"
         return None
+
+
+def _matching(querier: zenoh.Querier) -> bool:
+    """Whether a queryable matches `querier` now (typed bool, but zenoh-python 1.10 gives a MatchingStatus)."""
+    status: object = querier.matching_status
+    return bool(getattr(status, "matching", status))
 
 
 def _close(a: float, b: float) -> bool:

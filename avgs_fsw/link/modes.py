@@ -20,10 +20,12 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from avgs_fsw.core.guidance import Mode
+if TYPE_CHECKING:  # a type only: every MAVLink user need not load the guidance step
+    from avgs_fsw.core.guidance import Mode
 
 # PX4's custom mode numbering (px4_custom_mode.h), as MAVSDK, MAVProxy (pymavlink) and QGroundControl decode it.
 PX4_MAIN_MODE_AUTO = 4

@@ -15,7 +15,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from avgs_fsw.app import load_config, run_fsw
 from hil.errors import UsageError
 from hil.keys import add_signing_arguments, signing_keys
 
@@ -107,6 +106,8 @@ def _check_arguments(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from avgs_fsw.app import load_config, run_fsw
+
     _check_arguments(args)  # the link URL and the camera spec before the camera is waited for
     key, _ = signing_keys(args)
     overrides = list(args.overrides)

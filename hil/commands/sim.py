@@ -8,15 +8,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from avgs_fsw.params import parse_overrides
 from hil.commands.checks import output_dir, output_file
 from hil.errors import UsageError
 from hil.keys import add_signing_arguments, signing_keys
-from sim_bridge.app import SimOptions, World, run_sim
-from sim_bridge.scenario import load_scenario, shipped_names
 
 
 def register(sub: Any) -> None:
+    from sim_bridge.scenario import shipped_names
+
     p = sub.add_parser("sim", help="run the simulator (vehicle, camera and ground stand-in)",
                        description=__doc__)
     p.add_argument("--scenario", default="paper-digital", metavar="NAME|FILE",
@@ -89,6 +88,10 @@ def _check_arguments(args: argparse.Namespace, gcs: str | None) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from avgs_fsw.params import parse_overrides
+    from sim_bridge.app import SimOptions, World, run_sim
+    from sim_bridge.scenario import load_scenario
+
     gcs = None if args.gcs.lower() == "none" else args.gcs
     _check_arguments(args, gcs)
     key, gcs_key = signing_keys(args)  # a bad key file is refused before anything opens
@@ -113,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     opts = SimOptions(mavlink_url=args.mavlink, gcs_url=gcs,
                       zenoh_listen=tuple(args.zenoh_listen or ["tcp/127.0.0.1:7447"]),
                       vehicle_id=args.vehicle_id, lockstep=args.lockstep, tlog_path=args.tlog,
-                      zenoh_config=zenoh_config,
+                      zenoh_config=zenoh_config, linger_s=0.2 if gcs is not None else 0.0,
                       result_path=args.result, scans_dir=args.scans, signing_key=key,
                       gcs_signing_key=gcs_key, gcs_steering=args.gcs_steering,
                       gcs_param_set=args.gcs_param_set)
