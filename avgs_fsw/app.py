@@ -9,7 +9,8 @@ command line.
 camera once, then reads requests as JSON lines and answers each with one JSON
 line (docs/campaigns.md):
 
-    {"op": "run", "id": ID, "config": {TABLE: {...}}, "events": PATH|null, "max_wall_s": S|null}
+    {"op": "run", "id": ID, "config": {TABLE: {...}}, "events": PATH|null, "max_wall_s": S|null,
+     "checkpoint": PATH|null}
         -> {"id": ID, "status": "started"} when its link is open, then
            {"id": ID, "status": "done", "summary": {...}, "observed": {...}}
     {"op": "stop"}   ends the landing in progress (it answers "done")
@@ -17,7 +18,9 @@ line (docs/campaigns.md):
 
 Each run gets a new MAVLink link, a new executive and a fresh guidance state
 with that run's configuration (over the command line's), so a run's result
-does not depend on what the process flew before.
+does not depend on what the process flew before. With `checkpoint` the run
+writes its guidance state there each cycle and, if the file is there and
+recent, resumes from it (a flight software started again mid-descent).
 """
 
 from __future__ import annotations
@@ -273,8 +276,9 @@ def _serve_one(req: Mapping[str, Any], mavlink_url: str, camera: Any, base: dict
     try:
         events = open_events(Path(req["events"])) if req.get("events") else None
         observer = RunObserver()
+        checkpoint = Path(req["checkpoint"]) if req.get("checkpoint") else None
         execu = Executive(link, camera, config.guidance, config.executive, events,
-                          designator=designator, on_cycle=observer)
+                          designator=designator, on_cycle=observer, checkpoint=checkpoint)
         control.current = execu
         if control.quitting:
             execu.stop()

@@ -85,10 +85,18 @@ class ExecutiveParams:
                                   doc="no vehicle message for this long (wall time): link lost")
     poll_s: float = param(0.005, unit="s", min=0.0, max=1.0, doc="longest wait for link traffic")
     exit_when_landed: bool = param(True, doc="stop after the cycle that sees touchdown")
-    stale_grace_s: float = param(0.1, unit="s", min=0.0, max=10.0,
+    stale_grace_s: float = param(0.5, unit="s", min=0.0, max=10.0,
                                  doc="vehicle time past a boundary without a position for it: wait this "
                                      "long (wall time) for the position before the cycle runs on the old "
-                                     "state (the rest of the state set may arrive first)")
+                                     "state (the rest of the state set may arrive first, and a vehicle that "
+                                     "awaits the answer sends the set again)")
+    set_grace_s: float = param(0.3, unit="s", min=0.0, max=10.0,
+                               doc="a position for a boundary whose state set came incomplete (a part lost on the "
+                                   "way): wait this long (wall time) for the set again before the cycle runs on "
+                                   "the parts there are")
+    max_reanswers: int = param(20, min=0, max=1000,
+                               doc="most times a cycle's answer is sent again for a vehicle that re-sends its "
+                                   "boundary state (the answer was lost)")
     vehicle_timeout_s: float = param(0.0, unit="s", min=0.0, max=1.0e6,
                                      doc="no vehicle message for this long (wall time): give up and exit with "
                                          "status 4 (0: keep waiting, as a hardware bench may want)")
@@ -126,6 +134,10 @@ class CycleRecord:
     step_ms: float
     latency_ms: float | None
     """Scan received to last command sent (wall), when a scan came in this cycle."""
+    state_age_ms: float | None = None
+    """The cycle's boundary minus the time of the oldest part of the state it used (None: no state)."""
+    link_lost: int = 0
+    """Vehicle packets lost on the link so far (sequence gaps)."""
 
 
 @dataclass
@@ -138,6 +150,10 @@ class ExecutiveStats:
     link_losses: int = 0
     frames_refused: int = 0
     stale_cycles: int = 0
+    incomplete_sets: int = 0
+    """Cycles run on a state set with a part older than the position (the rest never came within set_grace_s)."""
+    reanswers: int = 0
+    """Answers sent again to a vehicle that re-sent the boundary state."""
     latencies_ms: list[float] = field(default_factory=list)
 
 
@@ -178,6 +194,11 @@ class Executive:
         self._stale_seen_s: float | None = None
         if guidance.nav_filter_tau_s > 0.0:
             link.position_filter = PositionFilter(guidance.nav_filter_tau_s)
+            link.want_every_state = True  # the filter needs every fix, not only the boundaries'
+        self._incomplete_since: tuple[int, float] | None = None
+        self._repeats_seen = link.position_repeats
+        self._answer: tuple[int, int, Commands] | None = None
+        self._reanswered = 0
         # The guidance parameters are served over MAVLink; accepted sets apply from the next cycle.
         self._param_table = guidance_param_table(guidance)
         link.serve_params(self._param_table)
@@ -202,6 +223,7 @@ class Executive:
         while not self._stop:
             self.spin_once()
             if self.landed and self.params.exit_when_landed:
+                self._linger()
                 break
             if self._vehicle_gone:
                 break
@@ -210,6 +232,18 @@ class Executive:
                 break
         self._write({"kind": "stop", **self.summary()})
         return VEHICLE_GONE if self._vehicle_gone else 0
+
+    def _linger(self, quiet_s: float = 0.3) -> None:
+        """After the landed cycle: answer it again while the vehicle re-sends it (its answer was lost), then go."""
+        end = self._clock() + quiet_s
+        while self._clock() < end and not self._stop:
+            self.link.poll(0.05)
+            if self.link.position_repeats != self._repeats_seen:
+                self._repeats_seen = self.link.position_repeats
+                state = self.link.latest_state()
+                if state is not None:
+                    self._answer_again(state.t_us)
+                end = self._clock() + quiet_s
 
     def spin_once(self) -> None:
         """Read the link once and run a cycle if vehicle time has crossed a boundary."""
@@ -239,14 +273,28 @@ class Executive:
         if self._resume is not None:
             self._resume_from(state)
         t_us = state.t_us
-        if self._next_us is not None and t_us < self._next_us - 2 * self._cycle_us:
-            # the link follows a vehicle clock that went back (a reboot): so do the boundaries
-            self._say(Event(t_us, "link", f"vehicle clock went back to {t_us / _US:.3f} s: cycles follow it"),
+        clock_us = self.link.vehicle_time_us
+        clock_us = t_us if clock_us is None else max(clock_us, t_us)
+        if self._next_us is not None and clock_us < self._next_us - 2 * self._cycle_us:
+            # the link follows a vehicle clock that went back (a reboot): so do the boundaries. The
+            # vehicle's clock, not the position's time: a position that stopped is stale, not a reboot.
+            self._say(Event(t_us, "link", f"vehicle clock went back to {clock_us / _US:.3f} s: cycles follow it"),
                       severity=Severity.WARNING)
             self._next_us = None
         if self._next_us is None:
             self._next_us = -(-t_us // self._cycle_us) * self._cycle_us
+        if self.link.position_repeats != self._repeats_seen:
+            self._repeats_seen = self.link.position_repeats
+            self._answer_again(t_us)
+        if t_us >= self._next_us and not self.link.state_complete():
+            # a part of the boundary's set was lost: a vehicle awaiting the answer sends the set again
+            if self._incomplete_since is None or self._incomplete_since[0] != t_us:
+                self._incomplete_since = (t_us, now_s)
+            if now_s - self._incomplete_since[1] < self.params.set_grace_s:
+                return
+            self.stats.incomplete_sets += 1
         if t_us >= self._next_us:
+            self._incomplete_since = None
             behind = (t_us - self._next_us) // self._cycle_us
             boundary = self._next_us + behind * self._cycle_us
             self._cycle(boundary, int(behind))
@@ -260,6 +308,17 @@ class Executive:
             self._next_us = stale + self._cycle_us
         elif not self._link_lost and now_s - self._last_rx_s > self.params.link_timeout_s:
             self._lose_link(now_s - self._last_rx_s)
+
+    def _answer_again(self, t_us: int) -> None:
+        """The last cycle's commands and marker again, if the vehicle re-sent that cycle's boundary state."""
+        answer = self._answer
+        if answer is None or answer[1] != t_us or self._reanswered >= self.params.max_reanswers:
+            return
+        self._reanswered += 1
+        self.stats.reanswers += 1
+        k, t_answer, cmds = answer
+        self._send(k, t_answer, cmds, scores=False)
+        self.link.send_cycle_marker(CycleMarker(cycle=k, t_us=t_answer))
 
     def _stale_boundary(self, state_t_us: int, now_s: float) -> int | None:
         """The newest boundary the vehicle's clock has passed, if the state there is older than the timeout.
@@ -322,6 +381,9 @@ class Executive:
             self._last_pip, self._last_t_go_s = cmds.pip_ne_m, cmds.time_to_go_s
         step_ms = (time.perf_counter() - t0) * 1e3
         self._outstanding = cmds.scan_request
+        # what the vehicle re-sent while this cycle ran asked for this answer, not for it again
+        self.link.poll(0.0)
+        self._repeats_seen = self.link.position_repeats
         self._send(k, t_us, cmds)
         latency_ms = (time.perf_counter() - t_scan) * 1e3 if (t_scan is not None and scan) else None
         if latency_ms is not None:
@@ -329,10 +391,15 @@ class Executive:
         for ev in events:
             self._say(ev)
         self.link.send_refusals()
+        self.link.send_link_quality()
         self.link.send_cycle_marker(CycleMarker(cycle=int(k), t_us=int(t_us)))
+        self._answer, self._reanswered = (int(k), int(t_us), cmds), 0
         self.stats.cycles += 1
+        oldest_us = self.link.state_oldest_t_us()
+        state_age_ms = (t_us - oldest_us) / 1e3 if vehicle is not None and oldest_us is not None else None
         rec = CycleRecord(int(k), int(t_us), self.state.mode.name.lower(), overrun_cycles,
-                          int(scan.frame_counter) if scan is not None else None, step_ms, latency_ms)
+                          int(scan.frame_counter) if scan is not None else None, step_ms, latency_ms,
+                          state_age_ms, int(self.link.link_quality()["lost"]))
         self._write({"kind": "cycle", **asdict(rec), "commands": _commands_json(cmds)})
         self._save_checkpoint(int(k), int(t_us))
         if self.on_cycle is not None:
@@ -349,7 +416,7 @@ class Executive:
             self._say(Event(t_us, "param", f"parameter {c.name} = {c.new}{unit} (was {c.old}{unit}) from cycle {k}",
                             {"name": c.name, "key": c.key, "old": c.old, "new": c.new}))
 
-    def _send(self, k: int, t_us: int, cmds: Commands) -> None:
+    def _send(self, k: int, t_us: int, cmds: Commands, *, scores: bool = True) -> None:
         if cmds.bias_vel_ne_mps is not None:
             self.link.send_bias_velocity(BiasVelocity(t_us=t_us, vel_ne_mps=cmds.bias_vel_ne_mps))
         if cmds.landing_target_ne_m is not None:
@@ -359,7 +426,7 @@ class Executive:
         if cmds.gimbal_pitch_yaw_deg is not None:
             pitch, yaw = cmds.gimbal_pitch_yaw_deg
             self.link.send_gimbal_pitch_yaw(GimbalPitchYaw(math.radians(pitch), math.radians(yaw)))
-        if cmds.foms is not None:
+        if cmds.foms is not None and scores:
             flat = tuple(float(v) for row in cmds.foms for v in row)
             grid = (len(cmds.foms), len(cmds.foms[0]) if cmds.foms else 0)
             self.link.send_scores(Scores(t_us=t_us, cycle=int(k), grid=grid, fom=flat,
@@ -445,6 +512,8 @@ class Executive:
             "missed_cycles": self.stats.missed_cycles, "scans": self.stats.scans,
             "scans_missing": self.stats.scans_missing, "link_losses": self.stats.link_losses,
             "frames_refused": self.stats.frames_refused, "stale_cycles": self.stats.stale_cycles,
+            "incomplete_sets": self.stats.incomplete_sets, "reanswers": self.stats.reanswers,
+            "link_quality": self.link.link_quality(),
             "mode": s.mode.name.lower(), "decisions": s.decisions, "scans_rejected": s.scans_rejected,
             "fallbacks": s.fallbacks,
             "integrity": self.integrity(),

@@ -49,10 +49,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from avgs_fsw.camera.recording import recording_render
+from avgs_fsw.camera.recording import ScanRecorder
 from avgs_fsw.core.rotation import quat_conjugate, quat_to_euler, rotate
 from avgs_fsw.core.scan import Scan, ScanRequest
 from avgs_fsw.core.vehicle import VehicleState
+from avgs_fsw.link.messages import BiasVelocity, Severity
 from sim_bridge.camera.gimbal import GimbalCommand, GimbalState, camera_attitude, step_gimbal
 from sim_bridge.camera.params import GimbalParams
 from sim_bridge.camera.radiance_map import RadianceMap
@@ -71,7 +72,7 @@ from sim_bridge.lander import (
     state_on_contour,
     to_vehicle_state,
 )
-from sim_bridge.link.mavlink_vehicle import VehicleLink, VehicleLinkParams
+from sim_bridge.link.mavlink_vehicle import FswCommands, VehicleLink, VehicleLinkParams
 from sim_bridge.scenario import Scenario, Start, draw_start
 from sim_bridge.surface.cache import cached_radiance, cached_surface
 from sim_bridge.surface.model import Surface
@@ -326,7 +327,9 @@ class SimOptions:
 
 def open_vehicle_link(opts: SimOptions, tlog_path: Path | None, scenario: Scenario | None = None) -> VehicleLink:
     """The vehicle's MAVLink link for one run, with the options' keys and policies (and the scenario's phases)."""
-    params = dataclasses.replace(VehicleLinkParams(), gcs_steering=opts.gcs_steering, gcs_param_set=opts.gcs_param_set)
+    # lockstep: the flight software gets the state set at the boundaries only (the ground station every slot)
+    params = dataclasses.replace(VehicleLinkParams(), gcs_steering=opts.gcs_steering, gcs_param_set=opts.gcs_param_set,
+                                 fsw_state_at_boundary=opts.lockstep)
     if scenario is not None:  # the phases the autopilot announces: the contour's final phase, the bias timeout
         params = dataclasses.replace(params, terminal_alt_m=scenario.lander.contour.const_velocity_alt_m,
                                      guided_timeout_s=scenario.run.bias_timeout_s)
@@ -358,17 +361,24 @@ def run_sim(world: World, opts: SimOptions, progress: Callable[[dict[str, Any]],
     signal.signal(signal.SIGINT, stop)
     wall0 = time.perf_counter()
     info = info_from_camera_params(sc.camera)
-    render: Callable[[ScanRequest], Scan] = world.render
-    if opts.scans_dir is not None:
-        render = recording_render(world.render, opts.scans_dir, info)
+    # scans recorded after each reply, on the recorder's thread
+    recorder = ScanRecorder(world.render, opts.scans_dir, info) if opts.scans_dir is not None else None
+    render: Callable[[ScanRequest], Scan] = world.render if recorder is None else recorder
     server = CameraServer(render, info, CameraServerOptions(vehicle=opts.vehicle_id, config=opts.zenoh_config,
                                                             listen=opts.zenoh_listen))
-    link = open_vehicle_link(opts, opts.tlog_path, sc)
+    try:
+        link = open_vehicle_link(opts, opts.tlog_path, sc)
+    except BaseException:
+        if recorder is not None:
+            recorder.close()
+        raise
     try:
         server.start(threaded=not opts.lockstep)
         record = fly(world, link, server, opts, stop, progress, wall0)
     finally:
-        server.stop()
+        server.close()
+        if recorder is not None:
+            recorder.close()  # every scan served is written before the run ends
         link.close()
     if opts.result_path is not None:
         _write_json(opts.result_path, record)
@@ -393,6 +403,8 @@ def fly(world: World, link: VehicleLink, server: CameraServer, opts: SimOptions,
     stats = SimStats()
     wall0 = time.perf_counter() if wall0 is None else wall0
     served0, bad0 = server.frames_served, server.bad_requests
+    renders0, queued0 = len(server.render_ms), len(server.queue_wait_ms)
+    handshake_ms: list[float] = []
     camera0 = server.counts()
     reason = "touchdown"
     # Wait for the flight software to be there (its heartbeat), serving the camera meanwhile.
@@ -411,10 +423,12 @@ def fly(world: World, link: VehicleLink, server: CameraServer, opts: SimOptions,
     wall_start = time.monotonic()
     t_sim0 = world.lander.state.t_s
     landed_cycles = 0
+    outages = _OutageLog(link, world)
+    held: BiasVelocity | None = None  # lockstep: the bias in force from the boundary its answer came at
     while not stop.flag:
         t_us = k * cycle_us
         if t_us > world.t_us:
-            _integrate(world, link, server, t_us / _US, opts, sc, stop, wall_start, t_sim0)
+            _integrate(world, link, server, t_us / _US, opts, sc, stop, wall_start, t_sim0, held)
             if stop.flag:
                 break
         if world.lander.landed:
@@ -424,16 +438,28 @@ def fly(world: World, link: VehicleLink, server: CameraServer, opts: SimOptions,
                 break
         link.publish_state(world.vehicle_state(), force=True, propellant_fraction=_fuel(world),
                            throttle_fraction=_throttle(world))
+        ok = True
         if opts.lockstep:
+            link.forget_gimbal_command()  # the pointing this cycle's answer asks for, if it asks
+            t_wait = time.perf_counter()
             ok = link.wait_for_cycle_marker(k, sc.run.lockstep_timeout_s, t_us=t_us,
-                                            on_idle=lambda: server.poll(0.001))
+                                            on_idle=lambda: server.poll(0.0), wake_fds=(server.wake_fileno(),),
+                                            resend=link.resend_state, resend_s=sc.run.lockstep_resend_s)
+            handshake_ms.append((time.perf_counter() - t_wait) * 1e3)
             server.poll(0.0)
             if not ok:
                 stats.missed_cycles += 1
                 log.warning("cycle %d: no answer from the flight software in %.1f s",
                             k, sc.run.lockstep_timeout_s)
         stats.cycles += 1
-        _apply_commands(world, link)
+        outages.check()
+        _apply_commands(world, link.answer_commands if opts.lockstep and ok else link.commands)
+        # In lockstep the commands of a cycle apply from its boundary to the next, and only its own: a copy
+        # of an earlier one that arrives late (sent again over a lossy link) is not taken up; a bias lost on
+        # the way leaves the one in force (the vehicle's bias hold, until the bias timeout).
+        cmd = link.answer_commands.bias_velocity if ok else None
+        if cmd is not None and cmd.t_us == t_us:
+            held = cmd
         if progress is not None:
             s = world.lander.state
             progress({"t_s": s.t_s, "alt_m": world.lander.alt_agl_m, "cycle": int(k),
@@ -458,7 +484,54 @@ def fly(world: World, link: VehicleLink, server: CameraServer, opts: SimOptions,
     record["frames_served"] = server.frames_served - served0
     record["bad_requests"] = server.bad_requests - bad0
     record["integrity"] = _integrity(link, server, camera0)
+    record["link_quality"] = {**link.link_quality(), "outages": outages.closed()}
+    # what the benchmarks read (docs/performance.md): each cycle's wait for its answer (the scan served
+    # meanwhile), each render, and the messages each way
+    ls = link.stats
+    record["timing"] = {"handshake_ms": [round(v, 3) for v in handshake_ms],
+                        "render_ms": [round(v, 3) for v in list(server.render_ms)[renders0:]],
+                        "query_wait_ms": [round(v, 3) for v in list(server.queue_wait_ms)[queued0:]],
+                        "messages_to_fsw": ls.tx_packets, "messages_from_fsw": ls.rx_packets}
     return record
+
+
+class _OutageLog:
+    """Says when the flight software goes silent for longer than `SILENT_S` (wall) and when it is back.
+
+    On stderr (a warning) and to the ground station (STATUSTEXT), with the
+    vehicle time and height; the outages go into the run record.
+    """
+
+    SILENT_S = 2.0
+
+    def __init__(self, link: VehicleLink, world: World) -> None:
+        self.link = link
+        self.world = world
+        self.outages: list[dict[str, float | None]] = []
+        self._open: dict[str, float | None] | None = None
+
+    def check(self) -> None:
+        silent = self.link.fsw_silent_s()
+        t_s, alt_m = self.world.lander.state.t_s, self.world.lander.alt_agl_m
+        if self._open is None and silent is not None and silent > self.SILENT_S:
+            self._open = {"from_t_s": t_s, "alt_m": alt_m, "to_t_s": None, "silent_s": silent}
+            log.warning("no packet from the flight software for %.1f s (vehicle time %.1f s, %.0f m): "
+                        "the vehicle flies on its last bias, then without", silent, t_s, alt_m)
+            self.link.send_status_text(f"flight software silent {silent:.0f} s at {alt_m:.0f} m",
+                                       Severity.WARNING)
+        elif self._open is not None and silent is not None and silent < self.SILENT_S:
+            o = self._open
+            o["to_t_s"] = t_s
+            o["silent_s"] = None
+            self.outages.append(o)
+            self._open = None
+            log.warning("flight software heard again at vehicle time %.1f s (%.0f m), after %.1f s of vehicle "
+                        "time without it", t_s, alt_m, t_s - float(o["from_t_s"] or 0.0))
+            self.link.send_status_text(f"flight software back at {alt_m:.0f} m", Severity.NOTICE)
+
+    def closed(self) -> list[dict[str, float | None]]:
+        """Every outage, the one still open included (its `to_t_s` None)."""
+        return [*self.outages, *([self._open] if self._open is not None else [])]
 
 
 def _integrity(link: VehicleLink, server: CameraServer, camera0: dict[str, int]) -> dict[str, Any]:
@@ -468,17 +541,18 @@ def _integrity(link: VehicleLink, server: CameraServer, camera0: dict[str, int])
 
 
 def _integrate(world: World, link: VehicleLink, server: CameraServer, t_end_s: float, opts: SimOptions,
-               sc: Scenario, stop: _Stop, wall_start: float, t_sim0: float) -> None:
+               sc: Scenario, stop: _Stop, wall_start: float, t_sim0: float, held: BiasVelocity | None = None) -> None:
     """Integrate to `t_end_s`, publishing the state at its rate (and pacing to the wall in real time)."""
     period = 1.0 / sc.run.state_rate_hz
     while world.lander.state.t_s < t_end_s - 1e-9 and not stop.flag:
         t_next = min((math.floor(world.lander.state.t_s / period + 1e-9) + 1) * period, t_end_s)
-        world.advance_to(t_next, _bias(world, link, sc), opts.step_s)
+        cmd = held if opts.lockstep else link.commands.bias_velocity
+        world.advance_to(t_next, _bias(world, cmd, sc), opts.step_s)
         if not opts.lockstep:
             lag = (world.lander.state.t_s - t_sim0) - (time.monotonic() - wall_start)
             if lag > 0:
                 link.pump(lag)
-            _apply_commands(world, link)
+            _apply_commands(world, link.commands)
         if world.lander.state.t_s < t_end_s - 1e-9:
             link.publish_state(world.vehicle_state(), propellant_fraction=_fuel(world),
                                throttle_fraction=_throttle(world))
@@ -486,9 +560,8 @@ def _integrate(world: World, link: VehicleLink, server: CameraServer, t_end_s: f
         server.poll(0.0)
 
 
-def _bias(world: World, link: VehicleLink, sc: Scenario) -> tuple[float, float] | None:
-    """The newest bias command, unless it is older than the bias timeout (then none)."""
-    cmd = link.commands.bias_velocity
+def _bias(world: World, cmd: BiasVelocity | None, sc: Scenario) -> tuple[float, float] | None:
+    """The bias command in force, unless it is older than the bias timeout (then none)."""
     if cmd is None:
         return None
     if (world.t_us - cmd.t_us) / _US > sc.run.bias_timeout_s:
@@ -496,8 +569,8 @@ def _bias(world: World, link: VehicleLink, sc: Scenario) -> tuple[float, float] 
     return cmd.vel_ne_mps
 
 
-def _apply_commands(world: World, link: VehicleLink) -> None:
-    g = link.commands.gimbal
+def _apply_commands(world: World, commands: FswCommands) -> None:
+    g = commands.gimbal
     if g is not None:
         world.point_gimbal(g.pitch_rad, g.yaw_rad, g.yaw_in_earth_frame)
 
@@ -635,7 +708,7 @@ def serve_sim(scenario_source: str, overrides: list[str], opts: SimOptions, *, r
             except (AvgsError, OSError, ValueError, KeyError, TypeError) as exc:
                 reply({"id": req.get("id"), "status": "error", "error": f"{type(exc).__name__}: {exc}"})
     finally:
-        server.stop()
+        server.close()
     return 0
 
 
@@ -661,18 +734,25 @@ def _serve_one(req: dict[str, Any], scenario_for: Callable[[str, list[str]], Sce
     # queries left over from an earlier run are answered with an error, never rendered
     server.render = _refuse_render
     server.poll(0.0)
-    render: Callable[[ScanRequest], Scan] = world.render
-    if req.get("scans"):
-        render = recording_render(world.render, Path(req["scans"]), info_from_camera_params(scenario.camera))
+    recorder = (ScanRecorder(world.render, Path(req["scans"]), info_from_camera_params(scenario.camera))
+                if req.get("scans") else None)
+    render: Callable[[ScanRequest], Scan] = world.render if recorder is None else recorder
     tlog = Path(req["tlog"]) if req.get("tlog") else None
     run_opts = dataclasses.replace(opts, tlog_path=tlog, result_path=None, scans_dir=None)
-    link = open_vehicle_link(opts, tlog, scenario)
+    try:
+        link = open_vehicle_link(opts, tlog, scenario)
+    except BaseException:
+        if recorder is not None:
+            recorder.close()
+        raise
     try:
         server.render = render
         reply({"id": rid, "status": "ready", "setup_s": time.perf_counter() - wall0})
         record = fly(world, link, server, run_opts, stop, None, wall0)
     finally:
         server.render = _refuse_render
+        if recorder is not None:
+            recorder.close()  # every scan of the run written before it is answered "done"
         link.close()
     record["setup_s"] = world.setup_s
     if req.get("result"):

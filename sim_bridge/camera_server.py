@@ -30,6 +30,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from types import TracebackType
@@ -93,15 +94,28 @@ class CameraServer:
         self.bad_requests = 0
         self.render_errors = 0
         self.dropped_queries = 0
+        self.render_ms: deque[float] = deque(maxlen=100_000)
+        """Wall time of each render, newest last (a run reads what it added: benchmarks)."""
+        self.queue_wait_ms: deque[float] = deque(maxlen=100_000)
+        """How long each query waited between its arrival and its service (a stall shows here)."""
         self._counter = 0
         self._count_lock = threading.Lock()
-        self._queue: queue.SimpleQueue[zenoh.Query] = queue.SimpleQueue()  # bounded in _enqueue
+        # (query, when it was queued); bounded in _enqueue
+        self._queue: queue.SimpleQueue[tuple[zenoh.Query, float]] = queue.SimpleQueue()
         self._session: zenoh.Session | None = None
         self._entities: list[zenoh.Queryable[None] | zenoh.Publisher] = []
         self._publisher: zenoh.Publisher | None = None
         self._info_bytes = encode_info(info, stream_id=self.stream_id)
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
+        # a byte written for each queued query: a caller's select wakes as a query arrives (lockstep)
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
+
+    def wake_fileno(self) -> int:
+        """A descriptor that becomes readable when a scan query is queued (for a select; `poll` drains it)."""
+        return self._wake_r
 
     def start(self, *, threaded: bool = True) -> None:
         """Open the session and declare the queryables; with `threaded`, serve on a worker thread."""
@@ -145,11 +159,20 @@ class CameraServer:
                 pass
         while True:  # queries left unanswered end at the requester's timeout
             try:
-                self._queue.get_nowait().drop()
+                self._queue.get_nowait()[0].drop()
             except queue.Empty:
                 break
         if session is not None:
             session.close()
+
+    def close(self) -> None:
+        """Stop, and release the wake descriptors (the server cannot be started again)."""
+        self.stop()
+        for fd in (self._wake_r, self._wake_w):
+            if fd >= 0:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._wake_r = self._wake_w = -1
 
     def __enter__(self) -> CameraServer:
         self.start()
@@ -166,37 +189,53 @@ class CameraServer:
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
-        self.stop()
+        self.close()
+
+    def __del__(self) -> None:
+        for fd in (getattr(self, "_wake_r", -1), getattr(self, "_wake_w", -1)):
+            if fd >= 0:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
 
     def poll(self, timeout_s: float = 0.0) -> int:
         """Serve the queued requests in the caller's thread, waiting up to `timeout_s` for the first."""
         served = 0
+        with contextlib.suppress(OSError):
+            while os.read(self._wake_r, 4096):
+                pass
         try:
-            query = self._queue.get(timeout=timeout_s) if timeout_s > 0 else self._queue.get_nowait()
+            item = self._queue.get(timeout=timeout_s) if timeout_s > 0 else self._queue.get_nowait()
         except queue.Empty:
             return 0
         while True:
-            self._serve(query)
+            self._serve_queued(item)
             served += 1
             try:
-                query = self._queue.get_nowait()
+                item = self._queue.get_nowait()
             except queue.Empty:
                 return served
 
     def _serve_forever(self) -> None:
         while not self._stop.is_set():
             try:
-                query = self._queue.get(timeout=0.1)
+                item = self._queue.get(timeout=0.1)
             except queue.Empty:
                 continue
-            self._serve(query)
+            self._serve_queued(item)
+
+    def _serve_queued(self, item: tuple[zenoh.Query, float]) -> None:
+        query, queued_s = item
+        self.queue_wait_ms.append((time.perf_counter() - queued_s) * 1e3)
+        self._serve(query)
 
     def _enqueue(self, query: zenoh.Query) -> None:
         """The scan queryable's callback (Zenoh's thread): queue the query, or answer 'busy' when full."""
         with self._count_lock:  # a SimpleQueue wakes the worker faster than a bounded queue.Queue
             self.queries += 1
             if self._queue.qsize() < self.options.max_pending_queries:
-                self._queue.put(query)
+                self._queue.put((query, time.perf_counter()))
+                with contextlib.suppress(OSError):  # full pipe: a wake is pending anyway
+                    os.write(self._wake_w, b"\0")
                 return
             self.dropped_queries += 1
         try:
@@ -251,7 +290,9 @@ class CameraServer:
 
         The frame leaves with nonce 0; the server sets the query's nonce when it replies.
         """
+        t0 = time.perf_counter()
         scan = self.render(request)
+        self.render_ms.append((time.perf_counter() - t0) * 1e3)
         if scan.request.request_id != request.request_id or scan.request.t_request_us != request.t_request_us:
             raise SimError(f"renderer answered request {scan.request.request_id}, not {request.request_id}")
         if scan.request.grid != request.grid or scan.request.samples != request.samples:

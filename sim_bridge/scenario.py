@@ -100,6 +100,9 @@ class RunParams:
     max_sim_s: float = param(150.0, unit="s", min=1.0, max=3600.0, doc="give up after this long")
     lockstep_timeout_s: float = param(10.0, unit="s", min=0.05, max=600.0,
                                       doc="wall time to wait at a cycle boundary before a missed cycle")
+    lockstep_resend_s: float = param(0.05, unit="s", min=0.01, max=60.0,
+                                     doc="while a cycle's answer is awaited, the boundary's state set again this "
+                                         "often (wall time), for a link that lost it or the answer")
     connect_timeout_s: float = param(60.0, unit="s", min=0.1, max=3600.0,
                                      doc="wall time to wait for the flight software's first heartbeat")
     bias_timeout_s: float = param(2.5, unit="s", min=0.0, max=60.0,

@@ -106,6 +106,8 @@ MAVLINK = mavlink2
 CYCLE_MARKER_NAME = "AVGS_CYC"
 REFUSED_COUNT_NAME = "AVGS_RFSD"
 """NAMED_VALUE_INT: how many inbound packets the flight software has refused so far."""
+LINK_LOSS_NAME = "AVGS_LOSS"
+"""NAMED_VALUE_FLOAT of the flight software, each cycle: the vehicle's packets lost on the link (a fraction)."""
 SCORES_ARRAY_NAME = "AVGS_FOM"
 SCORE_NAME_PREFIX = "FOM_"
 
@@ -794,6 +796,64 @@ def _check_key(key: bytes) -> None:
     check_key(key)
 
 
+class SequenceGaps:
+    """Link quality from MAVLink sequence numbers: packets received and lost, per sending component.
+
+    Each component numbers its packets 0..255 on a link; a jump of n > 1 is
+    n - 1 packets lost on the way. A number at most `_SEQ_REORDER_WINDOW`
+    behind the last is a late (reordered) or duplicated packet: counted as
+    such, not as a gap. Only the other end's components are counted (a
+    ground station's packets passed on by the vehicle have their own path).
+    """
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic, resync_s: float = 1.0) -> None:
+        self._last: dict[tuple[int, int], tuple[int, float]] = {}
+        self._clock = clock
+        self.resync_s = resync_s
+        self.received = 0
+        self.lost = 0
+        self.late = 0
+        self.silences = 0
+
+    def note(self, source: tuple[int, int], seq: int) -> None:
+        """One packet of `source` numbered `seq`.
+
+        After a silence of more than `resync_s` (local clock) the numbering is
+        taken up again without counting a gap: a sender that restarted numbers
+        from 0, and a gap over a long outage is ambiguous modulo 256 (the
+        silence is counted instead).
+        """
+        self.received += 1
+        now = self._clock()
+        prev = self._last.get(source)
+        if prev is None or now - prev[1] > self.resync_s:
+            if prev is not None:
+                self.silences += 1
+            self._last[source] = (seq, now)
+            return
+        last = prev[0]
+        step = (seq - last) & 0xFF
+        if step == 0 or step > 256 - _SEQ_REORDER_WINDOW:
+            self.late += 1  # a duplicate, or one that an earlier-numbered packet overtook
+            self._last[source] = (last, now)
+            return
+        self.lost += step - 1
+        self._last[source] = (seq, now)
+
+    @property
+    def loss_fraction(self) -> float | None:
+        """Lost over lost + received (None before two packets)."""
+        total = self.lost + self.received
+        return self.lost / total if total > 1 else None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"received": self.received, "lost": self.lost, "late": self.late, "silences": self.silences,
+                "loss_fraction": self.loss_fraction}
+
+
+_SEQ_REORDER_WINDOW = 32
+
+
 SIGNING_REASONS = ("unsigned", "bad_signature", "replayed")
 """Why a keyed endpoint refuses a packet."""
 
@@ -840,6 +900,8 @@ class MavEndpoint:
         self.tx_packets = 0
         self.tx_dropped = 0
         self.peer: Callable[[int, int], bool] | None = None
+        self.sequence = SequenceGaps(clock)
+        """Sequence gaps of the peer's packets (`peer` set): the link's quality as this end sees it."""
         self._peer_accepted = False
         self._mismatch: Counter[str] = Counter()
         self._mismatch_first_s: float | None = None
@@ -913,6 +975,8 @@ class MavEndpoint:
                 accepted = True
                 if self._is_peer(msg):
                     self._peer_accepted = True
+                    if self.peer is not None:
+                        self.sequence.note((msg.get_srcSystem(), msg.get_srcComponent()), msg.get_seq())
                     heartbeat = heartbeat or msg.get_type() == "HEARTBEAT"
                 out.append(msg)
             if addr is not None:
@@ -982,11 +1046,11 @@ class MavEndpoint:
             self.signing.close()
 
 
-def wait_readable(endpoints: Sequence[MavEndpoint], timeout_s: float) -> bool:
-    """Wait up to `timeout_s` for any endpoint to have input (streams also flush meanwhile)."""
+def wait_readable(endpoints: Sequence[MavEndpoint], timeout_s: float, wake_fds: Sequence[int] = ()) -> bool:
+    """Wait up to `timeout_s` for any endpoint, or any of `wake_fds`, to have input (streams also flush meanwhile)."""
     if timeout_s < 0:
         timeout_s = 0.0
-    rlist = [e.fileno() for e in endpoints]
+    rlist = [e.fileno() for e in endpoints] + [fd for fd in wake_fds if fd >= 0]
     wlist = [e.fileno() for e in endpoints if e.transport.wants_write()]
     try:
         readable, writable, _ = select.select(rlist, wlist, [], timeout_s)
@@ -1150,6 +1214,12 @@ class FswLink:
         self._assembly = _Assembly()
         self.position_filter: PositionFilter | None = None
         """Applied to every position fix as it arrives (the executive sets it from the guidance)."""
+        self.position_repeats = 0
+        self._altitude_msg_t_us: int | None = None
+        """Positions that came again with the time of the current one (a vehicle awaiting an answer re-sends)."""
+        self.want_every_state = False
+        """Ask the vehicle, with each heartbeat, for the state set at every slot rather than at the cycle
+        boundaries only (a navigation filter needs every fix)."""
         self._state_cache: VehicleState | None = None
         self._state_dirty = False
         self._vehicle_t_us: int | None = None
@@ -1276,6 +1346,7 @@ class FswLink:
                 setattr(a, name, None)
                 del a.times[name]
         self._kind_t_us.clear()
+        self._altitude_msg_t_us = None
         self._vehicle_t_us = None
         self._time_refusals = None
         self._last_hb_t_us = None
@@ -1343,6 +1414,11 @@ class FswLink:
         t_us = int(msg.time_boot_ms) * 1000
         if not self._checked_time(msg, "LOCAL_POSITION_NED", t_us, now):
             return None
+        current = self._assembly.position
+        if current is not None and current.t_us == t_us:
+            self.position_repeats += 1  # the vehicle sent this fix again (it awaits an answer): not a new fix
+            self._state_dirty = True
+            return current
         if self.position_filter is not None:
             pos = self.position_filter.update(t_us, pos, vel)
         lp = LocalPosition(t_us, pos, vel)
@@ -1367,6 +1443,8 @@ class FswLink:
     def _decode_altitude(self, msg: Any, now: float) -> AltitudeAgl | None:
         agl = float(msg.altitude_terrain)
         t_us = int(msg.time_usec)
+        if 0 <= t_us <= MAX_VEHICLE_TIME_US:
+            self._altitude_msg_t_us = max(t_us, self._altitude_msg_t_us or 0)
         if math.isnan(agl) or agl <= MIN_ALT_M:
             return None  # MAVLink's "unknown" (-1000 and below; NaN from some autopilots): no reading
         if math.isinf(agl) or agl > MAX_ALT_M or t_us > MAX_VEHICLE_TIME_US:
@@ -1559,6 +1637,34 @@ class FswLink:
             self._state_dirty = False
         return self._state_cache
 
+    def state_complete(self) -> bool:
+        """Whether every part of the state the vehicle has sent so far is stamped with the position's time.
+
+        The vehicle sends a state set together, the position last; a part
+        lost on the way leaves an older one in its place until the set comes
+        again.
+        """
+        a = self._assembly
+        if a.position is None:
+            return False
+        t_us = a.position.t_us
+        landed = a.times.get("landed")  # EXTENDED_SYS_STATE carries no time: stamped with the set's as received
+        # the height from ALTITUDE when the vehicle sends it (DISTANCE_SENSOR's centimetres stand in until then)
+        altitude_msg = self._altitude_msg_t_us
+        return (all(part is None or part.t_us == t_us for part in (a.attitude, a.altitude, a.gimbal))
+                and (landed is None or landed.t_us == t_us)
+                and (altitude_msg is None or altitude_msg >= t_us))
+
+    def state_oldest_t_us(self) -> int | None:
+        """The vehicle time of the oldest part of the state (position, attitude, altitude, gimbal); None: no state."""
+        a = self._assembly
+        times = [part.t_us for part in (a.position, a.attitude, a.altitude, a.gimbal) if part is not None]
+        return min(times) if a.position is not None and times else None
+
+    def link_quality(self) -> dict[str, Any]:
+        """The vehicle's packets received and lost on this link, from their sequence numbers."""
+        return self._endpoint.sequence.to_json()
+
     def state_times(self) -> StateTimes:
         """Vehicle and arrival times of each part of the state (None: never received)."""
         t = self._assembly.times
@@ -1642,6 +1748,11 @@ class FswLink:
         )
         self._last_hb_t_us = self._vehicle_t_us
         self._last_hb_rx_s = self._clock()
+        if self.want_every_state:  # MAV_CMD_SET_MESSAGE_INTERVAL, 0: LOCAL_POSITION_NED at its default rate
+            p = self.params
+            self._sender.send(self._mav.command_long_encode(
+                p.system_id, p.vehicle_component_id, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                float(mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED), 0.0, 0, 0, 0, 0, 0))
 
     def send(self, message: BiasVelocity | LandingTarget | GimbalPitchYaw | StatusText | Scores | CycleMarker) -> None:
         """Send any of the command types (dispatch on the type)."""
@@ -1757,6 +1868,16 @@ class FswLink:
             )
         )
         self._endpoint.transport.flush()
+
+    def send_link_quality(self) -> None:
+        """NAMED_VALUE_FLOAT "AVGS_LOSS": the fraction of the vehicle's packets lost on this link so far (for the
+        ground station; -1 before there is a figure)."""
+        loss = self._endpoint.sequence.loss_fraction
+        self._sender.send(
+            self._mav.named_value_float_encode(
+                time_boot_ms(self._vehicle_t_us or 0), LINK_LOSS_NAME.encode(), -1.0 if loss is None else float(loss)
+            )
+        )
 
     def send_refusals(self) -> None:
         """NAMED_VALUE_INT "AVGS_RFSD": how many inbound packets were refused so far (for the ground station)."""

@@ -37,7 +37,7 @@ import math
 import os
 import time
 from collections import Counter, OrderedDict, deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
@@ -122,6 +122,8 @@ SIM_REFUSED_COUNT_NAME = "SIM_RFSD"
 
 MAX_GIMBAL_ANGLE_RAD = 2 * math.pi
 _MAX_QUEUED_MARKERS = 64
+_IDLE_WAIT_S = 0.25
+"""Longest wait for input while a cycle's answer is awaited (any input ends it at once)."""
 _MAX_FOREIGN_SENDERS = 64
 _VALUE_REASONS = frozenset({"range", "enum"})
 
@@ -154,6 +156,7 @@ class VehicleLinkParams:
     relay_fsw_text: bool = param(True, doc="repeat the flight software's STATUSTEXTs to the ground station as the autopilot's own, for ground stations that show only the autopilot's texts (MAVProxy)")
     terminal_alt_m: float = param(15.0, unit="m", min=0.0, max=1000.0, doc="below this height above the ground the phase is TERMINAL (the descent contour's constant-velocity altitude)")
     guided_timeout_s: float = param(2.5, unit="s", min=0.0, max=60.0, doc="a bias setpoint this recent (vehicle time) makes the phase GUIDED (the run's bias timeout)")
+    fsw_state_at_boundary: bool = param(False, doc="send the state set to the flight software only when forced (each lockstep cycle boundary, and again while its answer is awaited); the ground station and the log keep every slot. The flight software asks for every slot with MAV_CMD_SET_MESSAGE_INTERVAL for LOCAL_POSITION_NED (0: the default rate), e.g. for its navigation filter")
     home_period_s: float = param(2.0, unit="s", min=0.1, max=60.0, doc="HOME_POSITION period on the ground-station link (vehicle time)")
 
 
@@ -220,6 +223,35 @@ class FswCommands:
     cycle_marker: CycleMarker | None = None
 
 
+class _RoutedSender:
+    """A vehicle component's sender with a sequence of its own on each link.
+
+    A packet for both links is packed once per link (the flight-software
+    link's and the ground station's sequence numbers, each link's signature),
+    so a gap in the sequence a receiver sees is a packet lost on its link
+    (`SequenceGaps`). A packet for the ground station alone is not packed
+    when there is no ground station and no log.
+    """
+
+    def __init__(self, link: VehicleLink, system_id: int, component_id: int) -> None:
+        self._link = link
+        self.fsw = Sender(system_id, component_id, link._emit_fsw, signer=link._fsw.signing)
+        gcs = link._gcs
+        # an unkeyed ground-station link gets the packets as the vehicle link signs them, as before
+        signer = gcs.signing if gcs is not None and gcs.signing is not None else link._fsw.signing
+        self.gcs = Sender(system_id, component_id, link._emit_gcs, signer=signer)
+        self.mav = self.fsw.mav
+
+    def send(self, msg: Any) -> None:
+        route = self._link._route
+        if route != "gcs":
+            self.fsw.send(msg)
+        if route == "both" and self._link._gcs is not None:
+            self.gcs.send(msg)
+        elif route == "gcs" and self._link._wants_gcs_only():
+            self.gcs.send(msg)
+
+
 class VehicleLink:
     """The vehicle side of the MAVLink link, and the router to a ground station.
 
@@ -272,8 +304,8 @@ class VehicleLink:
             self.close()
             raise
 
-        def sender(component_id: int) -> Sender:
-            return Sender(p.system_id, component_id, self._emit, signer=self._fsw.signing)
+        def sender(component_id: int) -> _RoutedSender:
+            return _RoutedSender(self, p.system_id, component_id)
 
         self._route = "both"
 
@@ -293,9 +325,14 @@ class VehicleLink:
         self._texts = StatusTextAssembler()
         self._commands = FswCommands()
         self._last_marker: CycleMarker | None = None
-        self._markers: deque[CycleMarker] = deque(maxlen=_MAX_QUEUED_MARKERS)
+        self._markers: deque[tuple[CycleMarker, FswCommands]] = deque(maxlen=_MAX_QUEUED_MARKERS)
+        self._answer_commands = FswCommands()
         self._answered: CycleMarker | None = None
         self._stale_markers = 0
+        self._resent_sets = 0
+        self._fsw_state_at_boundary = p.fsw_state_at_boundary
+        self._fsw_rx_clock: float | None = None
+        self._boundary_state: tuple[VehicleState, tuple[float, float, float]] | None = None
         self._fsw_heartbeat: Heartbeat | None = None
         self._fsw_heartbeat_clock: float | None = None
         self._fsw_reported_refused: int | None = None
@@ -360,13 +397,21 @@ class VehicleLink:
         if self._tlog is not None:
             self._tlog.write(packet, self._epoch_us + self._t_us, link)
 
-    def _emit(self, packet: bytes) -> None:
-        """A packet of one of the vehicle's own components: to the links of the current route (signed for each) and the log."""
-        if self._route != "gcs":
-            self._fsw.write(packet)
-        if self._route != "fsw" and self._gcs is not None:
-            self._gcs.forward(packet, authentic=True)
+    def _emit_fsw(self, packet: bytes) -> None:
+        """A packet of one of the vehicle's own components, packed for the flight-software link: sent, logged."""
+        self._fsw.write(packet)
         self._tlog_write(packet, TLOG_LINK_VEHICLE)
+
+    def _emit_gcs(self, packet: bytes) -> None:
+        """The same for the ground-station link (logged only when it went to the ground station alone)."""
+        if self._gcs is not None:
+            self._gcs.write(packet)
+        if self._route == "gcs":
+            self._tlog_write(packet, TLOG_LINK_VEHICLE)
+
+    def _wants_gcs_only(self) -> bool:
+        """Whether a packet for the ground station alone has anywhere to go (a ground station or the log)."""
+        return self._gcs is not None or self._tlog is not None
 
     @contextlib.contextmanager
     def _to(self, link: str) -> Iterator[None]:
@@ -454,7 +499,12 @@ class VehicleLink:
         self._maybe_heartbeat(vehicle_time=True)
         sent = False
         if force or state.t_us >= self._next_state_us:
-            self._send_state(state, rates_frd_radps)
+            if force or not self._fsw_state_at_boundary:
+                self._send_state(state, rates_frd_radps)
+                self._boundary_state = (state, rates_frd_radps) if force else None
+            elif self._wants_gcs_only():
+                with self._to("gcs"):
+                    self._send_state(state, rates_frd_radps)
             period_us = 1e6 / self.params.state_rate_hz
             self._next_state_us = int((math.floor(state.t_us / period_us) + 1) * period_us)
             sent = True
@@ -465,6 +515,14 @@ class VehicleLink:
         if self._gcs is not None:
             self._send_streams(state.t_us)
         return sent
+
+    def resend_state(self) -> bool:
+        """The last forced state set again, to the flight software only (its answer is awaited); False if none."""
+        if self._boundary_state is None:
+            return False
+        with self._to("fsw"):
+            self._send_state(*self._boundary_state)
+        return True
 
     def _send_state(self, s: VehicleState, rates: tuple[float, float, float]) -> None:
         p = self.params
@@ -572,7 +630,9 @@ class VehicleLink:
         elif msg_id == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
             present, enabled, health = self.sensor_bits()
             remaining = -1 if self._propellant_fraction is None else round(self._propellant_fraction * 100)
-            send(mav.sys_status_encode(present, enabled, health, 0, _UINT16_MAX, -1, remaining, 0,
+            loss = self._fsw.sequence.loss_fraction  # the flight-software link, as the vehicle receives it
+            drop_cpct = round(10_000 * loss) if loss is not None else 0
+            send(mav.sys_status_encode(present, enabled, health, 0, _UINT16_MAX, -1, remaining, drop_cpct,
                                        min(self.refused_total(), _UINT16_MAX), 0, 0, 0, 0))
         elif msg_id == mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS:
             if self._propellant_fraction is None:
@@ -711,7 +771,9 @@ class VehicleLink:
         *,
         t_us: int | None = None,
         on_idle: Callable[[], object] | None = None,
-        poll_s: float = 0.05,
+        wake_fds: Sequence[int] = (),
+        resend: Callable[[], object] | None = None,
+        resend_s: float = 0.05,
     ) -> bool:
         """Keep routing until the flight software has answered `cycle` at the boundary `t_us`.
 
@@ -719,20 +781,30 @@ class VehicleLink:
         for exactly this cycle and exactly this boundary (whole milliseconds;
         None leaves that side open). Markers for anything else are counted as
         stale and dropped: none of them stands for a later cycle. False after
-        `timeout_s` (counted as a cycle timeout). `on_idle` runs between waits
-        of at most `poll_s`, for work the caller must keep doing meanwhile.
+        `timeout_s` of waiting (counted as a cycle timeout); the time `on_idle`
+        takes does not count.
+
+        The wait is woken by what it waits for, never by a poll period: a
+        datagram on a link, or a byte on one of `wake_fds` (the camera
+        server's, so a scan query is served as it arrives); `on_idle` runs at
+        each wake for that work. `resend`, if given, is called each `resend_s`
+        without an answer (the boundary's state again, for a link that loses
+        datagrams: docs/reliability.md).
         """
         want_ms = None if t_us is None else time_boot_ms(t_us)
-        deadline = self._clock() + timeout_s
+        start = self._clock()
+        deadline = start + timeout_s
+        next_resend = start + resend_s if resend is not None else math.inf
 
         def matches(m: CycleMarker) -> bool:
             return (cycle is None or m.cycle == cycle) and (want_ms is None or m.t_us // 1000 == want_ms)
 
         def answered() -> bool:
             while self._markers:
-                m = self._markers.popleft()
+                m, commands = self._markers.popleft()
                 if matches(m):
                     self._answered = m
+                    self._answer_commands = commands
                     return True
                 self._stale_markers += 1
                 log.info("stale cycle marker %d at %d ms (waiting for %s at %s ms): dropped",
@@ -740,16 +812,25 @@ class VehicleLink:
             return self._answered is not None and matches(self._answered)
 
         while not answered():
-            remaining = deadline - self._clock()
+            now = self._clock()
+            remaining = deadline - now
             if remaining <= 0:
                 self._cycle_timeouts += 1
                 return False
-            self._receive(min(remaining, poll_s))
+            if now >= next_resend and resend is not None:
+                resend()
+                self._resent_sets += 1
+                next_resend = now + resend_s
+            # the cap only keeps the wall-clock heartbeat going while vehicle time stands still
+            self._receive(max(0.0, min(remaining, next_resend - now, _IDLE_WAIT_S)), wake_fds)
             if on_idle is not None:
+                t_idle = self._clock()
                 on_idle()
+                # the caller's own work (rendering the cycle's scan) is not the flight software's lateness
+                deadline += self._clock() - t_idle
         return True
 
-    def _receive(self, timeout_s: float) -> None:
+    def _receive(self, timeout_s: float, wake_fds: Sequence[int] = ()) -> None:
         endpoints = [self._fsw] if self._gcs is None else [self._fsw, self._gcs]
         for e in endpoints:
             if e.transport.wants_write():
@@ -761,8 +842,10 @@ class VehicleLink:
                 remaining = deadline - self._clock()
                 if remaining <= 0:
                     break
-                if wait_readable(endpoints, remaining):
+                if wait_readable(endpoints, remaining, wake_fds):
                     got = self._read_all()
+                    if wake_fds:
+                        break  # perhaps the caller's descriptor: let it do its work
         self._maybe_heartbeat(vehicle_time=False)
 
     def _read_all(self) -> bool:
@@ -774,6 +857,7 @@ class VehicleLink:
                 self._refuse("fsw", "foreign", msg)
                 self._note_foreign(src)
                 continue
+            self._fsw_rx_clock = self._clock()
             packet = bytes(msg.get_msgbuf())
             self._tlog_write(packet, TLOG_LINK_FSW)
             if self._gcs is not None:
@@ -885,7 +969,7 @@ class VehicleLink:
             marker = CycleMarker(int(msg.value), int(msg.time_boot_ms) * 1000)
             self._commands = _replace(self._commands, cycle_marker=marker)
             self._last_marker = marker
-            self._markers.append(marker)
+            self._markers.append((marker, self._commands))
             return marker
         if kind == "NAMED_VALUE_INT" and _text(msg.name) == REFUSED_COUNT_NAME:
             self._fsw_reported_refused = int(msg.value)
@@ -1061,9 +1145,24 @@ class VehicleLink:
             send_ack(ap, cmd, mavlink2.MAV_RESULT_UNSUPPORTED)
 
     def _set_interval(self, cmd: Command) -> int:
-        """MAV_CMD_SET_MESSAGE_INTERVAL for a ground-station stream (the state set's rate is not a ground station's)."""
+        """MAV_CMD_SET_MESSAGE_INTERVAL for a ground-station stream; from the flight software, for its state set.
+
+        The flight software may ask for LOCAL_POSITION_NED (the state set) at
+        every slot (0, the default rate) or only at the cycle boundaries (-1);
+        the state set's rate is not a ground station's to change.
+        """
         wanted = requested_message_id(cmd)
         raw = cmd.param(2)
+        if (wanted == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED and self._is_fsw(*cmd.source)
+                and self.params.fsw_state_at_boundary):
+            if raw not in (0, -1):
+                return int(mavlink2.MAV_RESULT_DENIED)
+            every_slot = raw == 0
+            if self._fsw_state_at_boundary == every_slot:
+                log.info("state set to the flight software %s, as it asked",
+                         "at every slot" if every_slot else "at the cycle boundaries only")
+            self._fsw_state_at_boundary = not every_slot
+            return int(mavlink2.MAV_RESULT_ACCEPTED)
         if wanted is None or wanted not in STREAM_IDS or not math.isfinite(raw):
             return int(mavlink2.MAV_RESULT_DENIED)
         if raw == 0:
@@ -1085,6 +1184,16 @@ class VehicleLink:
         return self._commands
 
     @property
+    def answer_commands(self) -> FswCommands:
+        """The commands as they stood when the last awaited cycle marker arrived (what that answer brought;
+        lockstep: what arrives after it, such as a copy sent again, waits for the next cycle)."""
+        return self._answer_commands
+
+    def forget_gimbal_command(self) -> None:
+        """Forget the gimbal command received so far (lockstep: a cycle's answer brings its own, if any)."""
+        self._commands = dataclasses.replace(self._commands, gimbal=None)
+
+    @property
     def last_cycle_marker(self) -> CycleMarker | None:
         """The newest cycle marker of the flight software (whatever cycle it is for)."""
         return self._last_marker
@@ -1103,7 +1212,8 @@ class VehicleLink:
     @property
     def stats(self) -> LinkStats:
         """Counters of the flight-software link (the ground-station link in `extra`)."""
-        extra = {"cycle_timeouts": self._cycle_timeouts, "tlog_records": self._tlog.count if self._tlog else 0,
+        extra = {"cycle_timeouts": self._cycle_timeouts, "resent_state_sets": self._resent_sets,
+                 "tlog_records": self._tlog.count if self._tlog else 0,
                  "stale_markers": self._stale_markers, "refused_total": self.refused_total(),
                  "refusal_texts_suppressed": self._refusal_texts.suppressed}
         for link, served in self._served.items():
@@ -1131,6 +1241,15 @@ class VehicleLink:
     def refused_total(self) -> int:
         """Inbound packets refused so far on both links."""
         return sum(self._link_refused("fsw").values()) + sum(self._link_refused("gcs").values())
+
+    def link_quality(self) -> dict[str, Any]:
+        """The flight software's packets received and lost on its link (sequence gaps), and the state sets re-sent."""
+        return {**self._fsw.sequence.to_json(), "resent_state_sets": self._resent_sets,
+                "cycle_timeouts": self._cycle_timeouts}
+
+    def fsw_silent_s(self) -> float | None:
+        """Seconds (local clock) since the last accepted packet of the flight software (None before the first)."""
+        return None if self._fsw_rx_clock is None else self._clock() - self._fsw_rx_clock
 
     def integrity(self) -> dict[str, Any]:
         """What each link refused and why, who sent foreign packets, stale markers, signing per link."""

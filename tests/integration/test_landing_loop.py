@@ -692,4 +692,6 @@ def test_stale_vehicle_state_never_steers(landing_programs: Any, tmp_path: Path)
     targets = [m.time_usec for m in proxy.commands if m.get_type() == "LANDING_TARGET"]
     assert targets and not [t for t in targets if t >= t_drop_us]
     record = json.loads((tmp_path / "sim.json").read_text())
-    assert record["end"] == "touchdown" and 1 <= record["missed_cycles"] <= 2
+    # the stale cycle runs after stale_grace_s (0.5 s), inside the simulator's 1 s wait: none missed, unless
+    # the machine is too loaded for that
+    assert record["end"] == "touchdown" and record["missed_cycles"] <= 2

@@ -450,7 +450,7 @@ def test_lockstep_cycle_exchange_answers_every_cycle_whole() -> None:
             fsw.send(StatusText(f"cycle {k}: site r1c1"))
             fsw.send(Scores(t_us, k, (3, 3), (1.0,) * 9, (1, 1)))
             fsw.send(CycleMarker(k, state.t_us))
-            assert sim.wait_for_cycle_marker(k, 2.0, poll_s=0.01)
+            assert sim.wait_for_cycle_marker(k, 2.0)
             samples.append(time.perf_counter() - t0)
             answer = sim.pump()
             assert [type(m).__name__ for m in answer if not isinstance(m, (Heartbeat, StatusText))] == [
