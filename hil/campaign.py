@@ -117,6 +117,9 @@ class CampaignSpec:
     camera: str | None = None
     """The flight software's camera driver of every run, DRIVER[:options] (None: the scenario's [camera]
     driver, else the simulated camera over Zenoh). Part of the identity when given."""
+    faults: str | None = None
+    """Faults injected into every run (hil.faults.parse_fault_plan: `key=value` or `key=low:high` drawn per
+    run). Part of the identity when given."""
 
     def __post_init__(self) -> None:
         if self.runs < 0:
@@ -134,6 +137,10 @@ class CampaignSpec:
             raise UsageError(f"--surface-seed {self.surface_seed!r}: an integer or 'run'")
         if isinstance(self.surface_seed, int) and self.surface_seed < 0:
             raise UsageError(f"--surface-seed {self.surface_seed}: must be non-negative")
+        if self.faults is not None:
+            from hil.faults import parse_fault_plan
+
+            parse_fault_plan(self.faults)
 
     def run_seed(self, i: int) -> int:
         return self.seed + i
@@ -148,7 +155,13 @@ class CampaignSpec:
         return {"scenario": self.scenario, "seed": self.seed, "overrides": list(self.overrides),
                 "surface_seed": self.surface_seed if self.surface_seed is not None else self.seed,
                 "guidance": {m: dict(self.guidance.get(m, {})) for m in sorted(self.guidance)},
-                "oracle_margin_m": self.oracle_margin_m, **({"camera": self.camera} if self.camera else {})}
+                "oracle_margin_m": self.oracle_margin_m, **({"camera": self.camera} if self.camera else {}),
+                **({"faults": self.fault_plan().text} if self.fault_plan().any else {})}
+
+    def fault_plan(self) -> Any:
+        from hil.faults import parse_fault_plan
+
+        return parse_fault_plan(self.faults)
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
@@ -160,7 +173,7 @@ class CampaignSpec:
         return cls(scenario=d["scenario"], runs=int(d["runs"]), modes=tuple(d["modes"]), seed=int(d["seed"]),
                    overrides=tuple(d.get("overrides", ())), surface_seed=d.get("surface_seed"),
                    guidance=d.get("guidance", {}), oracle_margin_m=float(d.get("oracle_margin_m", 2.0)),
-                   signing_key_file=d.get("signing_key_file"), camera=d.get("camera"))
+                   signing_key_file=d.get("signing_key_file"), camera=d.get("camera"), faults=d.get("faults"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -318,12 +331,19 @@ class _Proc:
 
     def expect(self, status: str, rid: Any, timeout_s: float) -> dict[str, Any]:
         """The next answer for `rid` with `status` (an "error" answer raises)."""
+        got = self.poll(status, rid, timeout_s)
+        if got is None:
+            raise WorkerError(f"the {self.name} did not answer {status!r} for run {rid} "
+                              f"within {timeout_s:g} s{self.tail()}")
+        return got
+
+    def poll(self, status: str, rid: Any, timeout_s: float) -> dict[str, Any] | None:
+        """As `expect`, but None when nothing came within `timeout_s`."""
         deadline = time.monotonic() + timeout_s
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                raise WorkerError(f"the {self.name} did not answer {status!r} for run {rid} "
-                                  f"within {timeout_s:g} s{self.tail()}")
+                return None
             try:
                 obj = self.answers.get(timeout=min(remaining, 0.5))
             except queue.Empty:
@@ -374,70 +394,210 @@ class _Proc:
 
 
 class WorkerPair:
-    """`avgs sim --serve` and `avgs fsw --serve` on free loopback ports, flying landing after landing."""
+    """`avgs sim --serve` and `avgs fsw --serve` on free loopback ports, flying landing after landing.
+
+    With faults (`spec.faults`) the flight software's MAVLink goes through a
+    `DatagramRelay` and its camera through a `ScanProxy` kept for the pair's
+    life and re-armed for each run with that run's faults; a run that kills
+    the flight software starts a new one (`--serve`) after the delay and asks
+    it to resume the run from its checkpoint.
+    """
 
     def __init__(self, spec: CampaignSpec, log_dir: Path, name: str = "w0", start_timeout_s: float = 180.0,
                  run_timeout_s: float = 600.0) -> None:
+        from hil.faults import DatagramRelay, FaultSpec, ScanProxy
+
         self.spec = spec
         self.name = name
+        self.log_dir = log_dir
         self.run_timeout_s = run_timeout_s
+        self.start_timeout_s = start_timeout_s
         self.runs = 0
+        self._plan = spec.fault_plan()
         self._shm_before = zenoh_shm_segments()
+        self.relay: DatagramRelay | None = None
+        self.proxy: ScanProxy | None = None
+        self.sim: _Proc | None = None
+        self.fsw: _Proc | None = None
+        self._lives = 0
+        self._fault_lock = threading.Lock()
+        self._fault_events: list[dict[str, Any]] = []
+        self._killed_at: float | None = None
+        self._timers: list[threading.Timer] = []
         mav_port = free_port()
         zenoh_port = free_port(kind=socket.SOCK_STREAM)
         endpoint = f"tcp/127.0.0.1:{zenoh_port}"
-        sets = [a for o in spec.overrides for a in ("--set", o)]
+        overrides = list(spec.overrides)
+        if self._plan.any and not any(o.startswith("run.lockstep_timeout_s=") for o in overrides):
+            # under faults a lost marker or a dead flight software costs the lockstep wait: about a cycle, as
+            # the vehicle would fly on for a cycle in real time (as avgs sil --fault)
+            overrides.append("run.lockstep_timeout_s=1.0")
+        sets = [a for o in overrides for a in ("--set", o)]
         keys = ["--signing-key-file", spec.signing_key_file] if spec.signing_key_file else []
         camera = spec.camera or load_spec_scenario(spec).camera_driver or "zenoh"
-        if camera.partition(":")[0].strip() == "zenoh":  # the simulated camera, on this pair's endpoint
-            camera = f"zenoh:endpoint={endpoint},open_timeout_s={start_timeout_s:g}"
-        self.sim = _Proc(f"simulator {name}", python_command([
-            "sim", "--serve", "--scenario", spec.scenario, *sets, "--mavlink", f"udpin:127.0.0.1:{mav_port}",
-            "--gcs", "none", "--zenoh-listen", endpoint, *keys]), log_dir / f"{name}-sim.log")
-        self.fsw: _Proc | None = None
         try:
+            upper = self._plan.upper if self._plan.any else FaultSpec()
+            fsw_url = f"udpout:127.0.0.1:{mav_port}"
+            if upper.needs_relay:
+                self.relay = DatagramRelay(("127.0.0.1", mav_port), FaultSpec()).start()
+                fsw_url = f"udpout:127.0.0.1:{self.relay.fsw_port}"
+            camera_endpoint = endpoint
+            if upper.needs_proxy:
+                camera_endpoint = f"tcp/127.0.0.1:{free_port(kind=socket.SOCK_STREAM)}"
+                self.proxy = ScanProxy("lander1", endpoint, camera_endpoint, FaultSpec())
+            if camera.partition(":")[0].strip() == "zenoh":  # the simulated camera, on this pair's endpoint
+                camera = f"zenoh:endpoint={camera_endpoint},open_timeout_s={start_timeout_s:g}"
+            self.sim = _Proc(f"simulator {name}", python_command([
+                "sim", "--serve", "--scenario", spec.scenario, *sets, "--mavlink", f"udpin:127.0.0.1:{mav_port}",
+                "--gcs", "none", "--zenoh-listen", endpoint, *keys]), log_dir / f"{name}-sim.log")
             self.sim.expect("serving", None, start_timeout_s)
-            self.fsw = _Proc(f"flight software {name}", python_command([
-                "fsw", "--serve", "--mavlink", f"udpout:127.0.0.1:{mav_port}",
-                "--camera", camera, *keys]),
-                log_dir / f"{name}-fsw.log")
-            self.fsw.expect("serving", None, start_timeout_s)
+            self._fsw_argv = python_command(["fsw", "--serve", "--mavlink", fsw_url, "--camera", camera, *keys])
+            self._start_fsw()
         except BaseException:
             self.close()
             raise
 
-    def fly(self, task: RunTask, fsw_config_: Mapping[str, Any], *, keep_dir: Path | None = None) -> dict[str, Any]:
-        """One landing: the simulator's run record (without the trajectory) and the flight software's answer."""
-        assert self.fsw is not None
+    def _start_fsw(self) -> None:
+        """A flight software (`--serve`), ready; from the pair's own thread (its parent-death signal follows it)."""
+        self._lives += 1
+        suffix = "" if self._lives == 1 else f"-{self._lives}"
+        self.fsw = _Proc(f"flight software {self.name}", self._fsw_argv, self.log_dir / f"{self.name}-fsw{suffix}.log")
+        self.fsw.expect("serving", None, self.start_timeout_s)
+
+    # -- faults --------------------------------------------------------------------
+
+    def _note(self, kind: str, **data: Any) -> None:
+        with self._fault_lock:
+            self._fault_events.append({"fault": kind, "wall": time.time(), **data})
+
+    def _on_trigger(self, name: str, alt_m: float, t_s: float) -> None:
+        """The relay's thread: an altitude that triggers a process fault was crossed."""
+        if name == "kill_fsw" and self.fsw is not None:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(self.fsw.popen.pid, signal.SIGKILL)
+            with self._fault_lock:
+                self._killed_at = time.monotonic()
+            self._note("kill_fsw", alt_m=alt_m, t_s=t_s)
+        elif name == "stall_sim" and self.sim is not None:
+            pid = self.sim.popen.pid
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(pid, signal.SIGSTOP)
+            self._note("stall_sim", alt_m=alt_m, t_s=t_s)
+
+            def go_on() -> None:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(pid, signal.SIGCONT)
+                self._note("continue_sim")
+
+            t = threading.Timer(self._run_spec.stall_s, go_on)
+            t.daemon = True
+            self._timers.append(t)
+            t.start()
+
+    def _restart_due(self) -> bool:
+        with self._fault_lock:
+            killed = self._killed_at
+        after = self._run_spec.restart_after_s if self._run_spec is not None else None
+        return killed is not None and after is not None and time.monotonic() - killed >= after
+
+    # -- a landing -----------------------------------------------------------------
+
+    _run_spec: Any = None
+
+    def fly(self, task: RunTask, fsw_config_: Mapping[str, Any], *, keep_dir: Path | None = None,
+            events_path: Path | None = None) -> dict[str, Any]:
+        """One landing: the simulator's run record (without the trajectory) and the flight software's answer.
+
+        `events_path` (or `keep_dir`) is where the flight software writes the
+        run's events; a faulted run also gets a checkpoint beside them.
+        """
+        assert self.fsw is not None and self.sim is not None
         rid = f"{self.name}-{self.runs}"
         self.runs += 1
         t0 = time.perf_counter()
+        run_spec = self._plan.for_run(task.seed) if self._plan.any else None
+        self._run_spec = run_spec
+        with self._fault_lock:
+            self._fault_events = []
+            self._killed_at = None
+        if self.relay is not None and run_spec is not None:
+            self.relay.reset(run_spec, on_trigger=self._on_trigger)
+        if self.proxy is not None and run_spec is not None:
+            self.proxy.reset(run_spec)
         sim_req: dict[str, Any] = {"op": "run", "id": rid, "seed": task.seed, "surface_seed": task.surface_seed,
                                    "trajectory": False}
         fsw_req: dict[str, Any] = {"op": "run", "id": rid, "config": dict(fsw_config_)}
         if keep_dir is not None:
             keep_dir.mkdir(parents=True, exist_ok=True)
             sim_req.update(tlog=str(keep_dir / "flight.tlog"), result=str(keep_dir / "sim.json"))
-            fsw_req.update(events=str(keep_dir / "events.jsonl"))
+            events_path = keep_dir / "events.jsonl"
             (keep_dir / "fsw.json").write_text(json.dumps(fsw_config_, indent=1))
+        if events_path is not None:
+            events_path.parent.mkdir(parents=True, exist_ok=True)
+            events_path.unlink(missing_ok=True)
+            fsw_req["events"] = str(events_path)
+        if run_spec is not None and run_spec.kill_fsw_alt_m is not None:
+            base = events_path if events_path is not None else self.log_dir / f"{self.name}-events.jsonl"
+            checkpoint = base.with_name(base.stem + ".checkpoint.json")
+            checkpoint.unlink(missing_ok=True)
+            fsw_req["checkpoint"] = str(checkpoint)
         self.sim.send(sim_req)
         self.sim.expect("ready", rid, self.run_timeout_s)
         self.fsw.send(fsw_req)
-        sim_done = self.sim.expect("done", rid, self.run_timeout_s)
-        try:
-            fsw_done = self.fsw.expect("done", rid, 15.0)
-        except WorkerError:
-            if self.fsw.popen.poll() is not None:
-                raise
-            self.fsw.send({"op": "stop"})
-            fsw_done = self.fsw.expect("done", rid, 15.0)
-        return {"record": sim_done["record"], "fsw": fsw_done, "run_wall_s": time.perf_counter() - t0,
-                "worker": self.name}
+        restarts = 0
+        deadline = time.monotonic() + self.run_timeout_s
+        sim_done: dict[str, Any] | None = None
+        while sim_done is None:
+            if time.monotonic() > deadline:
+                raise WorkerError(f"the {self.sim.name} did not answer 'done' for run {rid} within "
+                                  f"{self.run_timeout_s:g} s{self.sim.tail()}")
+            sim_done = self.sim.poll("done", rid, 0.1)
+            if self._restart_due():
+                with self._fault_lock:
+                    self._killed_at = None
+                self.fsw.close()
+                self._start_fsw()
+                assert self.fsw is not None
+                self.fsw.send(fsw_req)
+                restarts += 1
+                self._note("restart_fsw", after_s=run_spec.restart_after_s if run_spec is not None else None)
+        for t in self._timers:
+            t.cancel()
+        self._timers.clear()
+        fsw_done: dict[str, Any] = {}
+        if self.fsw.popen.poll() is None:
+            try:
+                fsw_done = self.fsw.expect("done", rid, 15.0)
+            except WorkerError:
+                if self.fsw.popen.poll() is not None:
+                    raise
+                self.fsw.send({"op": "stop"})
+                fsw_done = self.fsw.expect("done", rid, 15.0)
+        else:  # killed and not started again: the vehicle flew on without it; the next run gets a new one
+            self.fsw.close()
+            self._start_fsw()
+        raw: dict[str, Any] = {"record": sim_done["record"], "fsw": fsw_done, "run_wall_s": time.perf_counter() - t0,
+                               "worker": self.name}
+        if run_spec is not None:
+            with self._fault_lock:
+                events = list(self._fault_events)
+            raw["faults"] = {"spec": run_spec.to_text(), "events": events, "restarts": restarts,
+                             **({"relay": self.relay.stats.to_json()} if self.relay is not None else {}),
+                             **({"scans": asdict(self.proxy.stats)} if self.proxy is not None else {})}
+        if events_path is not None:
+            raw["events_path"] = str(events_path)
+        return raw
 
     def close(self) -> None:
+        for t in self._timers:
+            t.cancel()
         for p in (self.fsw, self.sim):
             if p is not None:
                 p.close()
+        if self.relay is not None:
+            self.relay.stop()
+        if self.proxy is not None:
+            self.proxy.close()
         left = zenoh_shm_segments() - self._shm_before
         if left:
             remove_segments(left)
@@ -450,6 +610,45 @@ class WorkerPair:
 
 
 # --------------------------------------------------------------------------- rows
+
+
+def fsw_config_state_timeout_s(spec: CampaignSpec, mode: str) -> float:
+    """The guidance's state timeout of a mode (what stale means for that run)."""
+    g = merge_mappings(CAMPAIGN_MODES.get(mode, {}), spec.guidance.get(mode, {}))
+    return float(g.get("state_timeout_s", 0.5))
+
+
+def fault_columns(raw: Mapping[str, Any], state_timeout_s: float) -> dict[str, Any]:
+    """The fault and link-quality columns of a row: what was injected, what both sides counted, the outcomes."""
+    from hil.faults import fault_outcomes
+
+    rec = raw.get("record") or {}
+    summ = (raw.get("fsw") or {}).get("summary") or {}
+    out: dict[str, Any] = {
+        "link_lost_up": (rec.get("link_quality") or {}).get("lost"),
+        "link_lost_down": (summ.get("link_quality") or {}).get("lost"),
+    }
+    faults = raw.get("faults")
+    if faults is None:
+        return out
+    out["faults"] = faults.get("spec")
+    out["fault_record"] = json.dumps(faults, default=str)
+    events: list[dict[str, Any]] = []
+    path = raw.get("events_path")
+    if path:
+        with contextlib.suppress(OSError):
+            for line in Path(path).read_text().splitlines():
+                with contextlib.suppress(ValueError):
+                    events.append(json.loads(line))
+    if events:
+        outcome = fault_outcomes(events, state_timeout_s)
+        out["restarts"] = outcome["restarts"]
+        resumed = outcome["resume_cycles"]
+        out["resume_cycles"] = (None if not resumed or any(r is None for r in resumed)
+                                else max(int(r) for r in resumed if r is not None))
+        out["resume_failed"] = sum(1 for r in resumed if r is None)
+        out["stale_steering"] = outcome["stale_steering"]
+    return out
 
 
 def make_row(spec: CampaignSpec, task: RunTask, raw: Mapping[str, Any], sfv_full_deg: float,
@@ -486,6 +685,7 @@ def make_row(spec: CampaignSpec, task: RunTask, raw: Mapping[str, Any], sfv_full
     }
     if row["td_n_m"] is not None and aim[0] is not None:
         row["divert_m"] = math.hypot(row["td_n_m"] - aim[0], row["td_e_m"] - aim[1])
+    row.update(fault_columns(raw, fsw_config_state_timeout_s(spec, task.mode)))
     act = obs.get("activation") or {}
     if act:
         row["act_alt_m"] = act.get("alt_m")
@@ -572,7 +772,10 @@ def fly_tasks(ctx: _Context, tasks: Iterable[RunTask], name: str, log_dir: Path,
                     if pair is None:
                         pair = WorkerPair(ctx.spec, log_dir, name)
                     keep = (ctx.campaign_dir / "runs" / f"r{task.run_index:05d}-{task.mode}") if ctx.keep_logs else None
-                    raw = pair.fly(task, ctx.config_for(task), keep_dir=keep)
+                    # a faulted run's flight-software events are kept: what the faults did is read from them
+                    events = (ctx.campaign_dir / "events" / f"r{task.run_index:05d}-{task.mode}.jsonl"
+                              if ctx.spec.faults and keep is None else None)
+                    raw = pair.fly(task, ctx.config_for(task), keep_dir=keep, events_path=events)
                     out(task, raw, None)
                     error = None
                     break
@@ -849,6 +1052,9 @@ def summarize(db: Any, spec: CampaignSpec | None = None) -> dict[str, Any]:
             "missed_cycles": int(sum(r.get("missed_cycles") or 0 for r in rs)),
             "errors": err.get(m, 0),
         }
+        faulted = [r for r in rs if r.get("faults")]
+        if faulted:
+            out[m]["faults"] = fault_summary(faulted)
     sess = campaign_db.sessions(db)
     wall = sum(s["wall_s"] or 0.0 for s in sess)
     runs = sum(s["runs"] or 0 for s in sess)
@@ -859,6 +1065,22 @@ def summarize(db: Any, spec: CampaignSpec | None = None) -> dict[str, Any]:
                        "sim_s": sim, "real_time_factor": sim / wall if wall > 0 else None,
                        "workers": max((s["workers"] or 0 for s in sess), default=0)},
         "paper": PAPER,
+    }
+
+
+def fault_summary(rows_: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """What the faults of a mode's runs did: restarts and how soon each was guided again, stale steering, links."""
+    restarts = sum(int(r.get("restarts") or 0) for r in rows_)
+    resumed = [int(r["resume_cycles"]) for r in rows_ if r.get("resume_cycles") is not None]
+    return {
+        "runs": len(rows_), "restarts": restarts,
+        "restarts_guided_within_2_cycles": sum(1 for c in resumed if c <= 2),
+        "resume_cycles_max": max(resumed, default=None),
+        "resume_failed": sum(int(r.get("resume_failed") or 0) for r in rows_),
+        "stale_steering_cycles": sum(int(r.get("stale_steering") or 0) for r in rows_),
+        "missed_cycles": sum(int(r.get("missed_cycles") or 0) for r in rows_),
+        "link_lost_up": sum(int(r.get("link_lost_up") or 0) for r in rows_),
+        "link_lost_down": sum(int(r.get("link_lost_down") or 0) for r in rows_),
     }
 
 
@@ -894,6 +1116,13 @@ def format_table(summary: Mapping[str, Any]) -> str:
             med, mx = v["extra_propellant_kg_median"], v["extra_propellant_kg_max"]
             prop = f"{med:5.2f} / {mx:5.2f} kg ({med * LB_PER_KG:4.1f} / {mx * LB_PER_KG:4.1f} lb)"
         lines.append(f"{m:16s} {v['runs']:5d} {v['safe']:5d} {100 * v['rate']:6.1f}% {ci:>17s} {prop:>32s}")
+    for m, v in summary["modes"].items():
+        f = v.get("faults")
+        if f:
+            lines.append(f"{m}: faults in {f['runs']} runs: {f['restarts']} restarts, "
+                         f"{f['restarts_guided_within_2_cycles']} guided again within 2 cycles "
+                         f"(most {f['resume_cycles_max']}), {f['stale_steering_cycles']} cycles steered on stale data, "
+                         f"{f['missed_cycles']} missed cycles")
     t = summary.get("throughput") or {}
     if t.get("landings_per_s"):
         lines.append(f"throughput: {t['landings_per_s']:.3f} landings/s, real-time factor "

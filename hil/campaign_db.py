@@ -74,15 +74,23 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("scans_missing", "INTEGER", "scans asked for and not received"),
     ("fallbacks", "INTEGER", "entries into FALLBACK"),
     ("overruns", "INTEGER", "cycles that started late"),
+    ("link_lost_up", "INTEGER", "flight-software packets lost on the way to the vehicle (the vehicle's sequence gaps)"),
+    ("link_lost_down", "INTEGER", "vehicle packets lost on the way to the flight software (its sequence gaps)"),
+    ("faults", "TEXT", "the run's injected faults, key=value,... (hil.faults); null: none"),
+    ("restarts", "INTEGER", "times the flight software was started again in the run (a fault)"),
+    ("resume_cycles", "INTEGER", "most cycles a restarted flight software took to its first guided decision"),
+    ("resume_failed", "INTEGER", "restarts that never reached a guided decision"),
+    ("stale_steering", "INTEGER", "cycles that commanded steering on a state older than the state timeout"),
     ("sim_time_s", "REAL", "vehicle time to touchdown"),
     ("wall_time_s", "REAL", "wall time of the simulator's run (timing)"),
     ("run_wall_s", "REAL", "wall time of the whole run as the harness saw it (timing)"),
     ("setup_s", "REAL", "world set-up wall time (timing)"),
     ("worker", "TEXT", "which worker pair flew it (timing)"),
     ("finished_at", "REAL", "unix time the row was written (timing)"),
+    ("fault_record", "TEXT", "JSON: what the fault relay and proxy did, kills and restarts, with wall times (timing)"),
 )
 COLUMN_NAMES = tuple(c[0] for c in COLUMNS)
-TIMING_COLUMNS = ("wall_time_s", "run_wall_s", "setup_s", "worker", "finished_at")
+TIMING_COLUMNS = ("wall_time_s", "run_wall_s", "setup_s", "worker", "finished_at", "fault_record")
 """Columns that may differ between two campaigns of the same runs (wall-clock facts)."""
 
 
@@ -95,6 +103,10 @@ def connect(campaign_dir: Path) -> sqlite3.Connection:
     db.execute("CREATE TABLE IF NOT EXISTS campaign (key TEXT PRIMARY KEY, value TEXT NOT NULL)")
     cols = ",\n  ".join(f"{name} {kind}" for name, kind, _ in COLUMNS)
     db.execute(f"CREATE TABLE IF NOT EXISTS runs (\n  {cols},\n  PRIMARY KEY (run_index, mode))")
+    have = {str(r[1]) for r in db.execute("PRAGMA table_info(runs)")}
+    for name, kind, _ in COLUMNS:  # a database made before a column was added gets it (empty)
+        if name not in have:
+            db.execute(f"ALTER TABLE runs ADD COLUMN {name} {kind}")
     db.execute("CREATE TABLE IF NOT EXISTS sessions (started REAL, ended REAL, workers INTEGER, "
                "runs INTEGER, wall_s REAL, sim_s REAL, where_ TEXT)")
     return db

@@ -170,6 +170,90 @@ def parse_fault_spec(text: str | None, *, where: str = "--fault") -> FaultSpec:
     return spec
 
 
+# --------------------------------------------------------------------------- a campaign's faults
+
+
+@dataclass(frozen=True, slots=True)
+class FaultPlan:
+    """The faults of a campaign: a FaultSpec per run, values given as `low:high` drawn per run.
+
+    `avgs campaign --faults "kill_fsw_alt_m=150:600,restart_after_s=1"`
+    kills the flight software of run i at a height drawn uniformly from
+    150-600 m, the same for every mode of the run (a paired comparison), from
+    the run's seed. Every random decision of run i is seeded with its seed
+    unless the plan gives `seed`.
+    """
+
+    text: str
+    fixed: tuple[tuple[str, float], ...] = ()
+    ranges: tuple[tuple[str, float, float], ...] = ()
+
+    @property
+    def any(self) -> bool:
+        return bool(self.fixed or self.ranges)
+
+    def for_run(self, run_seed: int) -> FaultSpec:
+        values: dict[str, Any] = dict(self.fixed)
+        for key, low, high in self.ranges:
+            values[key] = low + (high - low) * _uniform(run_seed, "plan", key)
+        if "seed" not in values:
+            values["seed"] = int(run_seed)
+        else:
+            values["seed"] = int(values["seed"])
+        return FaultSpec(**values)
+
+    @property
+    def upper(self) -> FaultSpec:
+        """The plan with every range at its high end: what any run's faults need (a relay, a proxy)."""
+        values: dict[str, Any] = dict(self.fixed)
+        values.update({key: high for key, _, high in self.ranges})
+        values["seed"] = int(values.get("seed", 0))
+        return FaultSpec(**values)
+
+
+def parse_fault_plan(text: str | None, *, where: str = "--faults") -> FaultPlan:
+    """A FaultPlan from `key=value,...` where a value may be `low:high`; UsageError names what is wrong."""
+    if text is None or not text.strip() or text.strip().lower() == "none":
+        return FaultPlan("")
+    fixed: list[tuple[str, float]] = []
+    ranges: list[tuple[str, float, float]] = []
+    plain: list[str] = []
+    for piece in text.split(","):
+        piece = piece.strip()
+        if not piece:
+            continue
+        key, sep, raw = piece.partition("=")
+        key = key.strip()
+        low_s, colon, high_s = raw.partition(":")
+        if not (sep and colon):
+            plain.append(piece)
+            continue
+        if key not in FAULT_KEYS:
+            raise UsageError(f"{where}: unknown key {key!r} (keys: {', '.join(FAULT_KEYS)})")
+        if key == "seed":
+            raise UsageError(f"{where}: seed takes one value, not a range")
+        unit, lo_ok, hi_ok, _ = FAULT_KEYS[key]
+        try:
+            low, high = float(low_s), float(high_s)
+        except ValueError:
+            raise UsageError(f"{where}: {key}={raw!r} is not a number or low:high") from None
+        for v in (low, high):
+            if not math.isfinite(v) or not lo_ok <= v <= hi_ok:
+                raise UsageError(f"{where}: {key}={raw} is outside {lo_ok:g}..{hi_ok:g}{' ' + unit if unit else ''}")
+        if high < low:
+            raise UsageError(f"{where}: {key}={raw}: the range's low end is above its high end")
+        ranges.append((key, low, high))
+    # the plain keys, checked as a spec; every range's key must be valid alongside them (its low end stands in)
+    spec = parse_fault_spec(",".join(plain + [f"{k}={lo:g}" for k, lo, _ in ranges]), where=where)
+    range_keys = {k for k, _, _ in ranges}
+    default = FaultSpec()
+    for f in fields(FaultSpec):
+        v = getattr(spec, f.name)
+        if f.name not in range_keys and v != getattr(default, f.name):
+            fixed.append((f.name, v))
+    return FaultPlan(text.strip(), tuple(fixed), tuple(ranges))
+
+
 # --------------------------------------------------------------------------- the MAVLink relay
 
 
@@ -260,12 +344,27 @@ class DatagramRelay:
         self._blackout: tuple[float, float] | None = None
         self._fired: set[str] = set()
         self._stop = threading.Event()
+        self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name="fault-relay", daemon=True)
 
     @property
     def fsw_port(self) -> int:
         """Where the flight software sends (its `udpout` port)."""
         return int(self._fsw_sock.getsockname()[1])
+
+    def reset(self, spec: FaultSpec, on_trigger: AltitudeHook | None = None) -> None:
+        """A new run through the same relay: its faults, fresh counters, no blackout, no trigger fired."""
+        with self._lock:
+            self.spec = spec
+            self.on_trigger = on_trigger
+            self.stats = RelayStats()
+            self._seen.clear()
+            self._held = {"up": None, "down": None}
+            self._queue.clear()
+            self.alt_m = self.t_s = None
+            self._blackout = None
+            self._fired.clear()
+            self._fsw_addr = None
 
     def start(self) -> DatagramRelay:
         self._thread.start()
@@ -298,21 +397,22 @@ class DatagramRelay:
                 readable, _, _ = select.select(socks, [], [], timeout)
             except (OSError, ValueError):
                 return
-            for sock in readable:
-                while True:
-                    try:
-                        data, addr = sock.recvfrom(65535)
-                    except (BlockingIOError, InterruptedError):
-                        break
-                    except OSError:  # ICMP from a peer that is gone: keep relaying
-                        break
-                    if sock is self._fsw_sock:
-                        self._fsw_addr = (str(addr[0]), int(addr[1]))
-                        self._datagram("up", data)
-                    else:
-                        self._watch(data)
-                        self._datagram("down", data)
-            self._release_due()
+            with self._lock:
+                for sock in readable:
+                    while True:
+                        try:
+                            data, addr = sock.recvfrom(65535)
+                        except (BlockingIOError, InterruptedError):
+                            break
+                        except OSError:  # ICMP from a peer that is gone: keep relaying
+                            break
+                        if sock is self._fsw_sock:
+                            self._fsw_addr = (str(addr[0]), int(addr[1]))
+                            self._datagram("up", data)
+                        else:
+                            self._watch(data)
+                            self._datagram("down", data)
+                self._release_due()
 
     def _watch(self, data: bytes) -> None:
         """Altitude and vehicle time from the vehicle's messages, and the triggers they cross."""
@@ -443,6 +543,11 @@ class ScanProxy:
     answer with probability `scan_loss` (decided from the request's content)
     or holding it `scan_delay_ms`.
     """
+
+    def reset(self, spec: FaultSpec) -> None:
+        """A new run through the same proxy: its faults and fresh counters."""
+        self.spec = spec
+        self.stats = ProxyStats()
 
     def __init__(self, vehicle: str, server_endpoint: str, listen: str, spec: FaultSpec,
                  timeout_s: float = 10.0) -> None:
@@ -630,3 +735,42 @@ class FaultInjector:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
+
+
+# --------------------------------------------------------------------------- what the events say
+
+
+#: Guidance modes of a cycle that flies a decision of the guidance (a site chosen and steered to).
+GUIDED_MODES = frozenset({"track", "locked"})
+
+
+def fault_outcomes(events: list[dict[str, Any]], state_timeout_s: float = 0.5) -> dict[str, Any]:
+    """What a faulted run's flight-software events say: restarts, how soon each was guided again, stale steering.
+
+    - `restarts`: lives of the flight software after the first (a `start` record each);
+    - `resume_cycles`: for each restart, the count of its cycles up to and
+      including its first guided decision (a cycle in a guided mode with a
+      landing target); None when it never got there;
+    - `stale_steering`: cycles that commanded a non-zero bias on a state whose
+      oldest part was older than `state_timeout_s` at the cycle's boundary.
+    """
+    lives: list[list[dict[str, Any]]] = []
+    for e in events:
+        if e.get("kind") == "start":
+            lives.append([])
+        elif e.get("kind") == "cycle" and lives:
+            lives[-1].append(e)
+    resume: list[int | None] = []
+    for cycles in lives[1:]:
+        first = next((n for n, c in enumerate(cycles, 1)
+                      if c.get("mode") in GUIDED_MODES and (c.get("commands") or {}).get("landing_target_ne_m")),
+                     None)
+        resume.append(first)
+    stale = 0
+    for cycles in lives:
+        for c in cycles:
+            bias = (c.get("commands") or {}).get("bias_vel_ne_mps")
+            age = c.get("state_age_ms")
+            if bias and any(bias) and age is not None and age > state_timeout_s * 1e3:
+                stale += 1
+    return {"restarts": max(0, len(lives) - 1), "resume_cycles": resume, "stale_steering": stale}

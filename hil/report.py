@@ -388,6 +388,26 @@ def settings_html(settings: Mapping[str, Mapping[str, Any]]) -> str:
             f"<table><tr><th>mode</th><th>settings</th></tr>{rows}</table>")
 
 
+def faults_html(summary: Mapping[str, Any]) -> str:
+    """The faults the runs were flown with and what they did, per mode (empty without faults)."""
+    faults = (summary.get("campaign") or {}).get("faults")
+    rows = [(m, v["faults"]) for m, v in summary["modes"].items() if v.get("faults")]
+    if not faults and not rows:
+        return ""
+    head = ("<tr><th>mode</th><th>runs</th><th>restarts</th><th>guided again within 2 cycles</th>"
+            "<th>most cycles to guided</th><th>never guided again</th><th>cycles steered on stale data</th>"
+            "<th>missed cycles</th><th>packets lost up / down</th></tr>")
+    body = "".join(
+        f"<tr><td>{html.escape(m)}</td><td>{f['runs']}</td><td>{f['restarts']}</td>"
+        f"<td>{f['restarts_guided_within_2_cycles']}</td><td>{_fmt(f['resume_cycles_max'], digits=0)}</td>"
+        f"<td>{f['resume_failed']}</td><td>{f['stale_steering_cycles']}</td><td>{f['missed_cycles']}</td>"
+        f"<td>{f['link_lost_up']} / {f['link_lost_down']}</td></tr>" for m, f in rows)
+    return (f"<h2>Faults</h2><p>Every run flown with <code>{html.escape(str(faults))}</code> (a range low:high is "
+            "drawn per run, the same for every mode of a run; docs/reliability.md). Packets lost: the MAVLink "
+            "sequence gaps each end counted.</p>"
+            f"<table>{head}{body}</table>")
+
+
 def write_report(campaign_dir: Path) -> Path:
     """Figures and report.html for the campaign in `campaign_dir` (also refreshes summary.json)."""
     campaign_dir = Path(campaign_dir)
@@ -439,6 +459,7 @@ written {time.strftime('%Y-%m-%d %H:%M')}</div>
 <p class=small>Extra propellant is each run's propellant minus that of the unguided run of the same seed (same
 start, same noise). "In first FOV": the touchdown lies inside the ground square the first decision's scan covered.
 The paper's figure: diverting anywhere in the first field of view cost at most 3.4 lb (1.54 kg) above 126.5 lb.</p>
+{faults_html(summary)}
 <h2>Throughput</h2><p>{thr}</p>
 {settings_html(mode_settings(spec, list(summary["modes"])))}
 <h2>How this was made</h2>

@@ -62,6 +62,10 @@ def register(sub: Any) -> None:
                    help="fly every run with this camera driver (see avgs drivers); default: the scenario's "
                         "[camera] driver, else the simulated camera over Zenoh")
     add_signing_arguments(p, gcs=False)
+    p.add_argument("--faults", default=None, metavar="SPEC",
+                   help="inject faults into every run: key=value,... as avgs sil --fault, a value may be low:high "
+                        "(drawn per run, the same for every mode of a run), e.g. kill_fsw_alt_m=150:600,"
+                        "restart_after_s=1 (docs/reliability.md)")
     p.add_argument("--no-report", action="store_true", help="do not write the HTML report at the end")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -122,6 +126,11 @@ def _check_directory(out: Path, spec: CampaignSpec) -> None:
         raise UsageError(f"--out {out}: cannot hold a campaign: {exc}") from None
     try:
         rows = dict(db.execute("SELECT key, value FROM campaign").fetchall())
+        asked = spec.fault_plan().text or None
+        if rows and json.loads(rows.get("faults", "null")) != asked:
+            had = json.loads(rows["faults"]) if "faults" in rows else "no faults"
+            raise UsageError(f"--out {out}: holds a campaign flown with {had}; "
+                             f"--faults {asked or '(none)'} is another one (use another --out)")
         if rows and ("camera" in rows) != bool(spec.camera):
             had = json.loads(rows["camera"]) if "camera" in rows else "the simulated camera"
             raise UsageError(f"--out {out}: holds a campaign flown with {had}; "
@@ -152,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
                         overrides=tuple(args.overrides), surface_seed=surface_seed,
                         guidance=_parse_guidance(args.guidance), oracle_margin_m=args.oracle_margin,
                         signing_key_file=str(args.signing_key_file.resolve()) if args.signing_key_file else None,
-                        camera=args.camera)
+                        camera=args.camera, faults=args.faults)
     signing_keys(args)  # a bad key file is refused before any worker starts
     _check(spec)
     out = args.out or default_out(spec)

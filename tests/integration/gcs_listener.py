@@ -7,7 +7,8 @@ pymavlink's generated MAVLink 2 common dialect (its own parser, independent of
 the project's adapters) and on SIGTERM (or after --max-s) writes what it heard
 to `--out` as JSON: packet counts per source and type, the HEARTBEAT sources,
 the STATUSTEXTs (chunks joined) and the scores (DEBUG_FLOAT_ARRAY "AVGS_FOM",
-NAMED_VALUE_FLOAT "FOM_ij").
+NAMED_VALUE_FLOAT "FOM_ij"), the flight software's link loss (NAMED_VALUE_FLOAT
+"AVGS_LOSS") and the vehicle's SYS_STATUS drop_rate_comm.
 """
 
 from __future__ import annotations
@@ -63,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     texts: list[dict[str, Any]] = []
     fom_arrays: list[dict[str, Any]] = []
     fom_named: Counter[str] = Counter()
+    link_loss: list[float] = []  # the flight software's NAMED_VALUE_FLOAT "AVGS_LOSS"
+    drop_rate: list[int] = []  # the vehicle's SYS_STATUS drop_rate_comm (c%)
     deadline = time.monotonic() + args.max_s
     while not stop and time.monotonic() < deadline:
         try:
@@ -92,10 +95,14 @@ def main(argv: list[str] | None = None) -> int:
                                    "array_id": int(msg.array_id), "data": [float(v) for v in msg.data[:13]]})
             elif kind == "NAMED_VALUE_FLOAT" and _text(msg.name).startswith("FOM_"):
                 fom_named[_text(msg.name)] += 1
+            elif kind == "NAMED_VALUE_FLOAT" and _text(msg.name) == "AVGS_LOSS":
+                link_loss.append(float(msg.value))
+            elif kind == "SYS_STATUS" and src == (1, 1):
+                drop_rate.append(int(msg.drop_rate_comm))
     for (s, c, _), parts in sorted(chunks.items()):
         texts.append({"src": [s, c], "severity": None, "text": "".join(t for _, t in sorted(parts))})
     heard = {"datagrams": datagrams, "bad": bad, "by_type": dict(by_type), "heartbeats": dict(heartbeats),
-             "statustext": texts, "fom_arrays": fom_arrays, "fom_named": dict(fom_named)}
+             "statustext": texts, "fom_arrays": fom_arrays, "fom_named": dict(fom_named), "link_loss": link_loss, "drop_rate_comm": drop_rate}
     tmp = args.out.with_suffix(".tmp")
     tmp.write_text(json.dumps(heard))
     tmp.replace(args.out)

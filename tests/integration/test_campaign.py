@@ -210,8 +210,10 @@ def test_runs_do_not_depend_on_what_the_worker_flew_before(tiny: Path, tmp_path:
     ctx = _context(spec, tmp_path, False)
 
     def key(raw: dict) -> str:
-        rec = {k: v for k, v in raw["record"].items() if k not in ("wall_time_s", "setup_s")}
-        return json.dumps([rec, raw["fsw"]["summary"], raw["fsw"]["observed"]], sort_keys=True)
+        # wall-clock facts aside: times, and how often the lockstep exchange re-sent (a slow cycle can cause one)
+        rec = {k: v for k, v in raw["record"].items() if k not in ("wall_time_s", "setup_s", "timing", "link_quality")}
+        summ = {k: v for k, v in raw["fsw"]["summary"].items() if k not in ("reanswers", "link_quality")}
+        return json.dumps([rec, summ, raw["fsw"]["observed"]], sort_keys=True)
 
     first = RunTask(1, "guided", 12, 11)
     with WorkerPair(spec, tmp_path / "workers", "a") as pair:
@@ -246,3 +248,34 @@ def test_campaign_on_a_local_dask_cluster(tiny: Path, tmp_path: Path) -> None:
     assert rows(tmp_path / "dask", "unguided") == rows(tmp_path / "local", "unguided")
     summary = json.loads((tmp_path / "dask" / "summary.json").read_text())
     assert summary["oracle"]["runs"] == 2 and summary["_throughput"]["landings"] == 4
+
+
+def test_a_faulted_campaign_records_its_faults_and_every_restart_is_guided_again_within_two_cycles(
+        tiny: Path, tmp_path: Path) -> None:
+    out = tmp_path / "faulted"
+    faults = "loss=0.2,kill_fsw_alt_m=70:110,restart_after_s=0.5"
+    res = subprocess.run([*_campaign_cmd(tiny, out, 2, "guided"), "--faults", faults], capture_output=True,
+                         text=True, timeout=170)
+    assert res.returncode == 0, res.stderr[-2000:]
+    with sqlite3.connect(out / campaign_db.DB_NAME) as db:
+        db.row_factory = sqlite3.Row
+        rows = [dict(r) for r in db.execute("SELECT * FROM runs ORDER BY run_index")]
+    assert len(rows) == 2 and all(r["status"] == "done" for r in rows)
+    heights = []
+    for r in rows:
+        spec = dict(kv.split("=") for kv in r["faults"].split(","))
+        heights.append(float(spec["kill_fsw_alt_m"]))
+        assert spec["loss"] == "0.2" and spec["seed"] == str(r["seed"])
+        record = json.loads(r["fault_record"])
+        assert [e["fault"] for e in record["events"]] == ["kill_fsw", "restart_fsw"]
+        assert r["restarts"] == 1 and r["resume_failed"] == 0 and 1 <= r["resume_cycles"] <= 2
+        assert r["stale_steering"] == 0
+        assert r["link_lost_up"] > 0 and r["link_lost_down"] > 0  # both ends counted the relay's drops
+        assert record["relay"]["up"]["lost"] > 0
+    assert len(set(heights)) == 2 and all(70.0 <= h <= 110.0 for h in heights)  # drawn per run
+    identity = json.loads((out / "campaign.json").read_text())
+    assert identity["faults"] == faults
+    # the same directory with other faults is another campaign
+    other = subprocess.run([*_campaign_cmd(tiny, out, 2, "guided"), "--faults", "loss=0.1"], capture_output=True,
+                           text=True, timeout=60)
+    assert other.returncode == 2 and "faults" in other.stderr

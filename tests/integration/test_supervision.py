@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -120,3 +121,100 @@ def test_gcs_param_set_reaches_both_programs(tmp_path: Path, monkeypatch: pytest
     assert s["failure"] is None
     config = tomllib.loads((tmp_path / "p" / "fsw.toml").read_text())
     assert config["link"]["gcs_param_set"] is True
+
+
+def test_thirty_percent_loss_in_lockstep_misses_no_cycle_lands_the_same_twice_and_is_counted(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, avgs_cache_dir: Path, gcs_listener: Any) -> None:
+    monkeypatch.setenv("AVGS_CACHE_DIR", str(avgs_cache_dir))
+    gcs = gcs_listener()
+    a = run_sil(SilOptions(seed=0, overrides=FAST, out=tmp_path / "a", gcs_url=gcs.url, plots=False,
+                           save_scans=False, fault="loss=0.3"))
+    heard = gcs.finish()
+    b = run_sil(SilOptions(seed=0, overrides=FAST, out=tmp_path / "b", gcs_url=None, plots=False,
+                           save_scans=False, fault="loss=0.3"))
+    for s in (a, b):
+        assert s["failure"] is None and s["missed_cycles"] == 0 and s["fallbacks"] == 0, s
+    assert a["touchdown"] == b["touchdown"]  # the loss is seeded and the lockstep exchange makes up for it
+    relay = a["faults"]["relay"]
+    assert relay["up"]["lost"] > 50 and relay["down"]["lost"] > 100
+    lq = a["link_quality"]
+    # both ends count the relay's drops from the sequence numbers (not those before the first packet it
+    # heard or after the last)
+    assert 0 <= relay["up"]["lost"] - lq["vehicle"]["lost"] <= 10, (relay["up"], lq)
+    assert 0 <= relay["down"]["lost"] - lq["flight_software"]["lost"] <= 40, (relay["down"], lq)
+    assert lq["vehicle"]["resent_state_sets"] > 0
+    # and the ground station sees it while it flies: the flight software's AVGS_LOSS, the vehicle's SYS_STATUS
+    assert heard["link_loss"] and max(heard["link_loss"]) == pytest.approx(0.3, abs=0.1)
+    assert heard["drop_rate_comm"] and max(heard["drop_rate_comm"]) > 1500
+
+
+def test_a_blackout_is_logged_by_the_simulator_and_never_steered_through(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, avgs_cache_dir: Path) -> None:
+    monkeypatch.setenv("AVGS_CACHE_DIR", str(avgs_cache_dir))
+    s = run_sil(SilOptions(seed=0, overrides=FAST, out=tmp_path / "bo", gcs_url=None, plots=False,
+                           save_scans=False, fault="blackout_s=5,blackout_alt_m=500"))
+    assert s["failure"] is None
+    outages = s["link_quality"]["vehicle"]["outages"]
+    assert len(outages) == 1 and outages[0]["to_t_s"] is not None
+    assert 4.0 <= outages[0]["to_t_s"] - outages[0]["from_t_s"] <= 7.0
+    log_text = (tmp_path / "bo" / "sim.log").read_text()
+    assert "no packet from the flight software" in log_text and "heard again" in log_text
+    from hil.faults import fault_outcomes
+
+    events = [json.loads(ln) for ln in (tmp_path / "bo" / "events.jsonl").read_text().splitlines()]
+    assert fault_outcomes(events)["stale_steering"] == 0
+    assert any(e.get("kind") == "cycle" and (e.get("state_age_ms") or 0) > 500 for e in events) or \
+        any(e.get("event") == "link" for e in events)
+
+
+def _children(pid: int) -> set[int]:
+    """Live (not zombie) children of `pid`."""
+    out = set()
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.add(int(d.name))
+    return out
+
+
+def _alive(pids: set[int]) -> set[int]:
+    alive = set()
+    for p in pids:
+        try:
+            state = (Path("/proc") / str(p) / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z":
+            alive.add(p)
+    return alive
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
+def test_a_signal_to_a_campaign_leaves_no_program_running(sig: int, tmp_path: Path, avgs_cache_dir: Path) -> None:
+    out = tmp_path / f"campaign-{signal.Signals(sig).name}"
+    env = {**os.environ, "AVGS_CACHE_DIR": str(avgs_cache_dir)}
+    proc = subprocess.Popen([sys.executable, "-m", "hil", "campaign", "--scenario", "paper-digital", "--runs", "4",
+                             "--modes", "guided", "--workers", "2", "--out", str(out), "--no-report",
+                             "--no-progress", *[a for o in FAST for a in ("--set", o)]],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            env=env, start_new_session=True)
+    seen: set[int] = set()
+    try:
+        def workers_up() -> bool:
+            seen.update(_children(proc.pid))
+            return len(seen) >= 4  # two pairs of a simulator and a flight software
+        assert _wait_for(workers_up, 120), "the worker pairs did not start"
+        proc.send_signal(sig)
+        proc.wait(timeout=60)
+        assert _wait_for(lambda: not _alive(seen), 15.0), _alive(seen)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        for p in _alive(seen):
+            os.kill(p, signal.SIGKILL)

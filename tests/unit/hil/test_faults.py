@@ -9,7 +9,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from hil.errors import UsageError
-from hil.faults import DatagramRelay, FaultSpec, parse_fault_spec
+from hil.faults import DatagramRelay, FaultSpec, fault_outcomes, parse_fault_plan, parse_fault_spec
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -136,3 +136,42 @@ def test_delay_holds_datagrams_without_losing_them() -> None:
         assert len(got) == 100 and ends.relay.stats.up.reordered > 0
     finally:
         ends.close()
+
+
+def test_a_campaign_plan_draws_each_range_per_run_the_same_for_every_mode() -> None:
+    plan = parse_fault_plan("kill_fsw_alt_m=150:600,restart_after_s=1,loss=0.1")
+    specs = [plan.for_run(seed) for seed in range(1, 201)]
+    heights = [s.kill_fsw_alt_m for s in specs]
+    assert all(h is not None and 150.0 <= h <= 600.0 for h in heights)
+    assert min(heights) < 200.0 and max(heights) > 550.0  # spread over the range
+    assert all(s.restart_after_s == 1.0 and s.loss == 0.1 for s in specs)
+    assert [s.seed for s in specs] == list(range(1, 201))  # each run's decisions seeded by the run
+    assert plan.for_run(7) == plan.for_run(7)  # every mode of run 7 meets the same faults
+    assert plan.upper.kill_fsw_alt_m == 600.0 and plan.upper.needs_relay and not plan.upper.needs_proxy
+    assert parse_fault_plan("scan_loss=0:0.2").upper.needs_proxy
+    assert parse_fault_plan("loss=0.3,seed=9").for_run(3).seed == 9
+    assert not parse_fault_plan(None).any and not parse_fault_plan("none").any
+    for bad, word in (("kill_fsw_alt_m=600:150", "low end is above"), ("loss=0:2", "outside 0..1"),
+                      ("seed=1:4", "one value"), ("loss=a:b", "not a number"), ("los=0:1", "unknown key"),
+                      ("restart_after_s=0:1", "needs kill_fsw_alt_m"), ("blackout_s=5", "needs blackout_alt_m")):
+        with pytest.raises(UsageError, match=word):
+            parse_fault_plan(bad)
+
+
+def _cycle(mode: str, bias: list[float] | None, age_ms: float | None, target: bool = True) -> dict[str, object]:
+    return {"kind": "cycle", "mode": mode, "state_age_ms": age_ms,
+            "commands": {"bias_vel_ne_mps": bias, "landing_target_ne_m": [1.0, 2.0] if target else None}}
+
+
+def test_fault_outcomes_count_restarts_cycles_to_guided_and_stale_steering() -> None:
+    start = {"kind": "start"}
+    events = [start, _cycle("acquire", None, 0.0, False), _cycle("track", [1.0, 0.0], 0.0),
+              start, _cycle("track", [1.0, 0.0], 0.0),  # resumed guided at its first cycle
+              start, _cycle("acquire", None, 0.0, False), _cycle("track", [0.5, 0.5], 0.0)]  # at its second
+    out = fault_outcomes(events, 0.5)
+    assert out == {"restarts": 2, "resume_cycles": [1, 2], "stale_steering": 0}
+    stale = [start, _cycle("track", [1.0, 0.0], 600.0), _cycle("fallback", [0.0, 0.0], 2000.0),
+             _cycle("track", [1.0, 0.0], 500.0), start, _cycle("fallback", None, 900.0, False)]
+    out = fault_outcomes(stale, 0.5)
+    assert out["stale_steering"] == 1  # steering on a 0.6 s old state; zero bias or none is not steering
+    assert out["resume_cycles"] == [None]  # that restart never got back to a guided decision
