@@ -11,6 +11,8 @@ The surface comes from the surface cache (the first run builds it).
 
 from __future__ import annotations
 
+import json
+import os
 import tempfile
 import time
 from collections.abc import Mapping, Sequence
@@ -22,12 +24,33 @@ from hil.bench import Benchmark, Target
 SCENARIO = "paper-lab"
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+STALL_MS = 5.0
+"""A scan query that waits this long for the simulator to serve it is a stall (a wait that slept through it:
+the lockstep wait used to serve queries only between selects of 50 ms)."""
+
+
 def _landings(repeats: int) -> Mapping[str, Sequence[float]]:
+    """Landings on a kept worker pair, and where their time goes.
+
+    Per landing: wall time, real-time factor, CPU seconds of each process,
+    lockstep handshakes (a cycle's wait for its answer, the scan served
+    meanwhile), the scan queries that waited `STALL_MS` or more to be served
+    (stalls), MAVLink messages per cycle each way; per cycle: the handshake,
+    the query's wait, the guidance step and the scan render.
+    """
     from hil.campaign import CampaignSpec, RunTask, WorkerPair, _context
 
     spec = CampaignSpec(SCENARIO, runs=repeats, modes=("guided",), seed=1)
     out: dict[str, list[float]] = {"landing_wall_s": [], "landings_per_s": [], "real_time_factor": [],
-                                   "startup_s": []}
+                                   "startup_s": [], "cpu_s_sim": [], "cpu_s_fsw": [], "stalls": [],
+                                   "messages_per_cycle_to_fsw": [], "messages_per_cycle_from_fsw": [],
+                                   "handshake_ms": [], "query_wait_ms": [], "step_ms": [], "render_ms": []}
     with tempfile.TemporaryDirectory(prefix="avgs-bench-") as tmp:
         ctx = _context(spec, Path(tmp), False)
         t0 = time.perf_counter()
@@ -37,12 +60,32 @@ def _landings(repeats: int) -> Mapping[str, Sequence[float]]:
             pair.fly(warm, ctx.config_for(warm))  # builds or loads the surface
             for i in range(repeats):
                 task = RunTask(i + 1, "guided", spec.seed + i + 1, spec.seed)
+                assert pair.sim is not None and pair.fsw is not None
+                events = Path(tmp) / f"events-{i}.jsonl"
+                cpu0 = (_cpu_s(pair.sim.popen.pid), _cpu_s(pair.fsw.popen.pid))
                 t = time.perf_counter()
-                raw = pair.fly(task, ctx.config_for(task))
+                raw = pair.fly(task, ctx.config_for(task), events_path=events)
                 wall = time.perf_counter() - t
+                out["cpu_s_sim"].append(_cpu_s(pair.sim.popen.pid) - cpu0[0])
+                out["cpu_s_fsw"].append(_cpu_s(pair.fsw.popen.pid) - cpu0[1])
+                rec = raw["record"]
+                timing = rec.get("timing") or {}
+                cycles = max(1, int(rec.get("cycles") or 1))
                 out["landing_wall_s"].append(wall)
                 out["landings_per_s"].append(1.0 / wall)
-                out["real_time_factor"].append(float(raw["record"]["sim_time_s"]) / wall)
+                out["real_time_factor"].append(float(rec["sim_time_s"]) / wall)
+                hs = [float(v) for v in timing.get("handshake_ms", [])]
+                out["handshake_ms"].extend(hs)
+                waits = [float(v) for v in timing.get("query_wait_ms", [])]
+                out["query_wait_ms"].extend(waits)
+                out["stalls"].append(float(sum(1 for v in waits if v >= STALL_MS)))
+                out["render_ms"].extend(float(v) for v in timing.get("render_ms", []))
+                out["messages_per_cycle_to_fsw"].append(float(timing.get("messages_to_fsw", 0)) / cycles)
+                out["messages_per_cycle_from_fsw"].append(float(timing.get("messages_from_fsw", 0)) / cycles)
+                for line in events.read_text().splitlines():
+                    e = json.loads(line)
+                    if e.get("kind") == "cycle":
+                        out["step_ms"].append(float(e["step_ms"]))
     return out
 
 
@@ -61,8 +104,12 @@ BENCHMARKS = [
     Benchmark(
         name=f"campaign.landing.{SCENARIO}",
         run=_landings,
-        units={"landing_wall_s": "s", "landings_per_s": "1/s", "real_time_factor": "x", "startup_s": "s"},
-        targets={"landing_wall_s": Target(5.0), "real_time_factor": Target(10.0, lower_is_better=False)},
+        units={"landing_wall_s": "s", "landings_per_s": "1/s", "real_time_factor": "x", "startup_s": "s",
+               "cpu_s_sim": "s", "cpu_s_fsw": "s", "stalls": "per landing", "messages_per_cycle_to_fsw": "",
+               "messages_per_cycle_from_fsw": "", "handshake_ms": "ms", "query_wait_ms": "ms", "step_ms": "ms", "render_ms": "ms"},
+        targets={"landing_wall_s": Target(0.3), "real_time_factor": Target(100.0, lower_is_better=False),
+                 "stalls": Target(0.0), "handshake_ms": Target(10.0, statistic="p99"),
+                 "step_ms": Target(2.0, statistic="p99"), "render_ms": Target(2.0)},
         default_repeats=10,
         group="campaign",
     ),
@@ -70,7 +117,7 @@ BENCHMARKS = [
         name=f"campaign.throughput.{SCENARIO}",
         run=_throughput,
         units={"landings_per_s": "1/s", "real_time_factor": "x", "workers": "pairs", "campaign_wall_s": "s"},
-        targets={"landings_per_s": Target(0.5, lower_is_better=False)},
+        targets={"landings_per_s": Target(4.0, lower_is_better=False)},
         default_repeats=20,
         group="campaign",
     ),

@@ -67,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
                 row["target"] = {"value": target.value, "statistic": target.statistic,
                                  "ratio": ratio, "met": met}
                 aim = "<=" if target.lower_is_better else ">="
-                line += f"  aim {target.statistic} {aim} {target.value:g}: ratio {ratio:.2f} ({'met' if met else 'NOT met'})"
+                how = f"ratio {ratio:.2f}" if target.value else f"{got:.4g}"
+                line += f"  aim {target.statistic} {aim} {target.value:g}: {how} ({'met' if met else 'NOT met'})"
             entry[metric] = row
             print(line, flush=True)
         results["benchmarks"][b.name] = entry
