@@ -101,9 +101,12 @@ class _Rays:
         # Ray direction (unnormalised) d = R (u, v, 1), per component, as outer sums over rows and columns.
         d_n = np.add.outer(f(r[0, 1]) * v32 + f(r[0, 2]), f(r[0, 0]) * u32, out=buf("ray_n"))
         d_e = np.add.outer(f(r[1, 1]) * v32 + f(r[1, 2]), f(r[1, 0]) * u32, out=buf("ray_e"))
-        d_d = np.add.outer(f(r[2, 1]) * v32 + f(r[2, 2]), f(r[2, 0]) * u32, out=buf("ray_d"))
+        row_d, col_d = f(r[2, 1]) * v32 + f(r[2, 2]), f(r[2, 0]) * u32
+        d_d = np.add.outer(row_d, col_d, out=buf("ray_d"))
         self.valid: npt.NDArray[np.bool_] | None = None
-        if not float(d_d.min()) > _MIN_DD:
+        # The least outer sum is the float32 sum of the least row and column parts (rounding is
+        # monotonic), so d_d.min() needs no pass over the mosaic.
+        if not float(row_d.min() + col_d.min()) > _MIN_DD:
             self.valid = d_d > _MIN_DD
             d_d[~self.valid] = 1.0
         np.divide(f(1.0 / s.spacing_m), d_d, out=d_d)
@@ -146,26 +149,63 @@ class _Rays:
         return i, j
 
 
-def _ground_plane_height(u: npt.NDArray[np.float64], v: npt.NDArray[np.float64], p: npt.NDArray[np.float64],
-                         r: npt.NDArray[np.float64], scene: RadianceMap) -> float:
+_PLANE = 5  # the ground plane is the mean height under this many rays per axis across the scan
+
+
+class _Probes:
+    """The few rays the ground plane and the footprints are worked out from, as one small set.
+
+    Columns (u) are the plane's `_PLANE`, then `cu` coarse footprint points, then those one
+    sample step along u; rows (v) likewise. Each ray's numbers do not depend on its neighbours,
+    so every block of this set is what a set of its own would give.
+    """
+
+    def __init__(self, u: npt.NDArray[np.float64], v: npt.NDArray[np.float64], p: npt.NDArray[np.float64],
+                 r: npt.NDArray[np.float64], scene: RadianceMap) -> None:
+        nu, nv = u.size, v.size
+        self.du = u[1] - u[0] if nu > 1 else 1e-3
+        self.dv = v[1] - v[0] if nv > 1 else 1e-3
+        self.cu, self.cv = min(_COARSE, nu), min(_COARSE, nv)
+        # The mosaic positions that cv2.resize (INTER_LINEAR) maps the coarse texel centres to.
+        uc = u[0] + ((np.arange(self.cu) + 0.5) * nu / self.cu - 0.5) * self.du
+        vc = v[0] + ((np.arange(self.cv) + 0.5) * nv / self.cv - 0.5) * self.dv
+        uu = np.concatenate((np.linspace(u[0], u[-1], _PLANE), uc, uc + self.du))
+        vv = np.concatenate((np.linspace(v[0], v[-1], _PLANE), vc, vc + self.dv))
+        self.rays = _Rays(uu, vv, p, r, scene)
+
+    def plane(self, h: float) -> tuple[F32, F32]:
+        """Grid indices of the plane rays on the level z_ned = -h."""
+        i, j = self.rays.at_heights(h)
+        return i[:_PLANE, :_PLANE], j[:_PLANE, :_PLANE]
+
+    def footprint(self, h: float) -> tuple[tuple[F32, F32], tuple[F32, F32], tuple[F32, F32]]:
+        """Grid indices on the level z_ned = -h of the coarse points and of their steps along u and v."""
+        i, j = self.rays.at_heights(h)
+        c0, c1, c2 = _PLANE, _PLANE + self.cu, _PLANE + 2 * self.cu
+        r0, r1, r2 = _PLANE, _PLANE + self.cv, _PLANE + 2 * self.cv
+        return ((i[r0:r1, c0:c1], j[r0:r1, c0:c1]), (i[r0:r1, c1:c2], j[r0:r1, c1:c2]),
+                (i[r1:r2, c0:c1], j[r1:r2, c0:c1]))
+
+
+def _ground_plane_height(probes: _Probes, scene: RadianceMap) -> float:
     """Mean ground height under a 5 x 5 set of rays across the scan, from a coarse pyramid level."""
-    rays = _Rays(np.linspace(u[0], u[-1], 5), np.linspace(v[0], v[-1], 5), p, r, scene)
     h0 = scene.mean_height_m
     n = scene.surface.shape
     for _ in range(2):
-        i, j = rays.at_heights(h0)
+        i, j = probes.plane(h0)
         ok = (i > -1.0) & (j > -1.0) & (i < n[0]) & (j < n[1])
-        if not ok.any():
+        i_ok, j_ok = i[ok], j[ok]
+        if not i_ok.size:
             break
-        extent = max(float(np.ptp(i[ok])), float(np.ptp(j[ok])), 1.0)
+        extent = max(float(_ptp(i_ok)), float(_ptp(j_ok)), 1.0)
         lev = int(min(max(math.floor(math.log2(extent / 5.0)), 0), len(scene.height_levels) - 1))
         h = _sample_level(scene.height_levels[lev], i, j, lev, "replicate")
         h0 = float(h[ok].mean())
     return h0
 
 
-def _footprint_lod(u: npt.NDArray[np.float64], v: npt.NDArray[np.float64], p: npt.NDArray[np.float64],
-                   r: npt.NDArray[np.float64], scene: RadianceMap, h0: float, params: CameraParams,
+def _footprint_lod(u: npt.NDArray[np.float64], v: npt.NDArray[np.float64], probes: _Probes,
+                   scene: RadianceMap, h0: float, params: CameraParams,
                    ws: Workspace | None = None) -> tuple[F32, float]:
     """Pyramid level (fractional) per mosaic sample from its footprint on the plane at h0.
 
@@ -174,26 +214,39 @@ def _footprint_lod(u: npt.NDArray[np.float64], v: npt.NDArray[np.float64], p: np
     resized to the mosaic. Also returns the median footprint in metres.
     """
     nu, nv = u.size, v.size
-    du = u[1] - u[0] if nu > 1 else 1e-3
-    dv = v[1] - v[0] if nv > 1 else 1e-3
-    cu, cv = min(_COARSE, nu), min(_COARSE, nv)
-    # The mosaic positions that cv2.resize (INTER_LINEAR) maps the coarse texel centres to.
-    uc = u[0] + ((np.arange(cu) + 0.5) * nu / cu - 0.5) * du
-    vc = v[0] + ((np.arange(cv) + 0.5) * nv / cv - 0.5) * dv
-    base = _Rays(uc, vc, p, r, scene).at_heights(h0)
-    step_u = _Rays(uc + du, vc, p, r, scene).at_heights(h0)
-    step_v = _Rays(uc, vc + dv, p, r, scene).at_heights(h0)
+    base, step_u, step_v = probes.footprint(h0)
     foot = np.maximum(np.hypot(step_u[0] - base[0], step_u[1] - base[1]),
                       np.hypot(step_v[0] - base[0], step_v[1] - base[1]))  # in grid spacings
     off = (base[0] == _OFF) | (step_u[0] == _OFF) | (step_v[0] == _OFF) | ~np.isfinite(foot)
     top = float(len(scene.radiance_levels) - 1)
     lod = np.where(off, top, np.log2(np.maximum(foot, 1e-6)) + params.lod_bias).astype(np.float32)
     np.clip(lod, 0.0, top, out=lod)
-    foot_m = float(np.median(foot[~off])) * scene.surface.spacing_m if (~off).any() else float("inf")
-    if (cu, cv) != (nu, nv):
+    on = foot[~off]
+    foot_m = _median(on) * scene.surface.spacing_m if on.size else float("inf")
+    if (probes.cu, probes.cv) != (nu, nv):
         dst = ws.array("lod", (nv, nu)) if ws is not None else None
         lod = np.asarray(cv2.resize(lod, (nu, nv), dst=dst, interpolation=cv2.INTER_LINEAR), dtype=np.float32)
     return lod, foot_m
+
+
+def _ptp(a: F32) -> np.float32:
+    """np.ptp of a float32 array: its largest value less its least, in float32."""
+    return np.maximum.reduce(a) - np.minimum.reduce(a)  # type: ignore[no-any-return]
+
+
+def _median(a: F32) -> float:
+    """np.median of a 1-D float32 array without NaN, as numpy makes it: the middle value, or the
+    mean of the middle two (numpy halves their float32 sum in float64 and rounds back to float32,
+    which is halving it in float32)."""
+    s = np.sort(a)
+    k = s.size // 2
+    return float(s[k]) if s.size % 2 else float((s[k - 1] + s[k]) / 2)
+
+
+def _on_grid(i: F32, j: F32, n: tuple[int, int]) -> bool:
+    """Every (i, j) on the grid (False where there is a NaN: the caller counts the samples then)."""
+    return (float(i.min()) >= 0.0 and float(j.min()) >= 0.0 and float(i.max()) <= n[0] - 1
+            and float(j.max()) <= n[1] - 1)
 
 
 def _render(request: ScanRequest, camera_pos_ned_m: Sequence[float], camera_q_wxyz: Quat,
@@ -207,11 +260,12 @@ def _render(request: ScanRequest, camera_pos_ned_m: Sequence[float], camera_q_wx
     margin = psf_margin(params)
     u, v = sample_tan_axes(req, margin)
     shape = (v.size, u.size)
-    h0 = _ground_plane_height(u, v, p, r, scene)
+    probes = _Probes(u, v, p, r, scene)
+    h0 = _ground_plane_height(probes, scene)
     rays = _Rays(u, v, p, r, scene, ws)
     n_top = len(scene.radiance_levels) - 1
     if params.prefilter:
-        lod, foot_m = _footprint_lod(u, v, p, r, scene, h0, params, ws)
+        lod, foot_m = _footprint_lod(u, v, probes, scene, h0, params, ws)
         lod_min, lod_max = float(lod.min()), float(lod.max())
     else:
         lod, foot_m = None, float("nan")
@@ -245,13 +299,15 @@ def _render(request: ScanRequest, camera_pos_ned_m: Sequence[float], camera_q_wx
             upper -= image
             w = ws.array("weight", shape)
             np.subtract(lod, np.float32(lo), out=w)
-            np.clip(w, 0.0, 1.0, out=w)
+            if not (lod_min >= lo and lod_max <= lo + 1):  # else every weight is in 0..1 already
+                np.clip(w, 0.0, 1.0, out=w)
             upper *= w
             image += upper
     n = scene.surface.shape
+    inside = _on_grid(i, j, n)  # the whole mosaic (contiguous, so quicker) on the grid: so is the scan
     if margin:
         i, j = i[margin:-margin, margin:-margin], j[margin:-margin, margin:-margin]
-    if float(i.min()) >= 0.0 and float(j.min()) >= 0.0 and float(i.max()) <= n[0] - 1 and float(j.max()) <= n[1] - 1:
+    if inside or (margin and _on_grid(i, j, n)):
         outside_fraction = 0.0
     else:
         outside = (i < 0.0) | (j < 0.0) | (i > n[0] - 1) | (j > n[1] - 1)
@@ -349,7 +405,7 @@ def ground_points(request: ScanRequest, camera_pos_ned_m: Sequence[float], camer
     placement = place_scan(request, params)
     p, r = _pose(camera_pos_ned_m, camera_q_wxyz)
     u, v = sample_tan_axes(placement.request)
-    h0 = _ground_plane_height(u, v, p, r, scene)
+    h0 = _ground_plane_height(_Probes(u, v, p, r, scene), scene)
     rays = _Rays(u, v, p, r, scene)
     i, j = rays.at_heights(h0)
     for _ in range(params.refine_iterations):

@@ -16,6 +16,7 @@ sensor-noise model can afford.
 from __future__ import annotations
 
 import math
+import sys
 
 import cv2
 import numpy as np
@@ -30,10 +31,34 @@ F32 = npt.NDArray[np.float32]
 _NORMAL_TABLE: F32 = ndtri((np.arange(65536, dtype=np.float64) + 0.5) / 65536.0).astype(np.float32)
 
 
+_LITTLE_ENDIAN = sys.byteorder == "little"
+
+
+def uniform_u16(rng: np.random.Generator, shape: tuple[int, ...]) -> npt.NDArray[np.uint16]:
+    """`rng.integers(0, 65536, size=shape, dtype=np.uint16)`: the same numbers, the generator left the same.
+
+    Generator.integers takes full-range 16-bit numbers as the 16-bit quarters (low
+    first) of the bit generator's 64-bit outputs, one 32-bit half at a time, keeping
+    an unused half for the next call. For PCG64 with no half kept and a multiple of
+    four numbers they are read from `random_raw` at once instead, about twice as fast.
+    """
+    n = math.prod(shape)
+    bg = rng.bit_generator
+    if n > 0 and n % 4 == 0 and _LITTLE_ENDIAN and type(bg) is np.random.PCG64:
+        if not bg.state["has_uint32"]:
+            raw = bg.random_raw(n // 4)
+            state = bg.state
+            state["uinteger"] = int(raw[-1]) >> 32  # the half integers() fetched last, then used
+            bg.state = state
+            return raw.view(np.uint16).reshape(shape)
+    return rng.integers(0, 65536, size=shape, dtype=np.uint16)
+
+
 def normal_deviates(rng: np.random.Generator, shape: tuple[int, ...], out: F32 | None = None) -> F32:
     """Standard normal deviates (float32) of the given shape, drawn from `rng` by table lookup."""
-    k = rng.integers(0, 65536, size=shape, dtype=np.uint16)
-    return np.take(_NORMAL_TABLE, k, out=out)
+    k = uniform_u16(rng, shape)
+    # Every 16-bit index is in the table, so "clip" changes nothing but skips the bounds checks.
+    return np.take(_NORMAL_TABLE, k, out=out, mode="clip")
 
 
 def psf_margin(params: CameraParams) -> int:

@@ -27,7 +27,7 @@ from avgs_fsw.core.rotation import matrix_to_quat, quat_multiply, quat_normalize
 from sim_bridge.errors import SimError
 from sim_bridge.lander.autopilot import bias_accel_command, thrust_accel_command
 from sim_bridge.lander.params import G0_MPS2, InitialConditions, LanderParams
-from sim_bridge.lander.wind import WindState, wind_ned_mps, wind_step
+from sim_bridge.lander.wind import Gusts, WindState, wind_steps
 
 HeightFn = Callable[[float, float], float]
 Vec3 = tuple[float, float, float]
@@ -212,9 +212,12 @@ def _run(state: LanderState, bias: tuple[float, float] | None, wind: WindState,
     bn, be = state.bias_applied_ne_mps
     touchdown = state.touchdown
     if state.landed:
-        return _landed_copy(state, t_us + n_steps * dt_us), _wind_after(wind, params, dt, n_steps, rng)
+        return _landed_copy(state, t_us + n_steps * dt_us), wind_steps(wind, params.wind, dt, rng, n_steps)
     lag = 1.0 if k.tau_e <= 0.0 else 1.0 - math.exp(-dt / k.tau_e)
-    wnd = wind_ned_mps(wind, params.wind)
+    gusts = Gusts(wind, params.wind, dt, rng, n_steps)
+    steady_n, steady_e = params.wind.steady_ne_mps
+    g = gusts.gust
+    wnd = (steady_n + g[0], steady_e + g[1], g[2])  # wind_ned_mps
     pad_dz = params.pad_below_cg_m
     cv_alt = params.contour.const_velocity_alt_m
     landed = False
@@ -338,8 +341,8 @@ def _run(state: LanderState, bias: tuple[float, float] | None, wind: WindState,
             if touchdown is not None:
                 landed = True
         if rng is not None:
-            wind = wind_step(wind, params.wind, dt, rng)
-            wnd = wind_ned_mps(wind, params.wind)
+            g = gusts.step()
+            wnd = (steady_n + g[0], steady_e + g[1], g[2])
         if landed:
             break
     new = LanderState(
@@ -348,10 +351,13 @@ def _run(state: LanderState, bias: tuple[float, float] | None, wind: WindState,
         engine_thrust_n=(f1, f2, f3), bias_applied_ne_mps=(bn, be), landed=False,
         touchdown=touchdown,
     )
+    if landed:  # the gusts still step through the rest of the steps
+        for _ in range(n_steps - taken if rng is not None else 0):
+            gusts.step()
+    if rng is not None:
+        wind = gusts.state()
     if landed:
-        done = n_steps - taken
-        final_us = t_us + done * dt_us
-        return _landed_copy(new, final_us), _wind_after(wind, params, dt, done, rng)
+        return _landed_copy(new, t_us + (n_steps - taken) * dt_us), wind
     return new, wind
 
 
@@ -386,15 +392,6 @@ def _landed_copy(state: LanderState, t_us: int) -> LanderState:
         omega_body_rps=(0.0, 0.0, 0.0), mass_kg=state.mass_kg, propellant_kg=state.propellant_kg,
         engine_thrust_n=(0.0, 0.0, 0.0), bias_applied_ne_mps=(0.0, 0.0), landed=True, touchdown=td,
     )
-
-
-def _wind_after(wind: WindState, params: LanderParams, dt: float, n: int,
-                rng: np.random.Generator | None) -> WindState:
-    if rng is None:
-        return wind
-    for _ in range(n):
-        wind = wind_step(wind, params.wind, dt, rng)
-    return wind
 
 
 def _attitude_along(vel: Vec3, heading_rad: float) -> tuple[float, float, float, float]:
