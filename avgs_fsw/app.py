@@ -87,6 +87,7 @@ def run_fsw(mavlink_url: str, camera_spec: str, config: FswConfig,
     there at start and recent, resumed from (a flight software restarted mid-descent).
     """
     # The camera first: the link's heartbeat tells the vehicle the flight software is ready.
+    prefetch_imports()
     camera = open_checked(camera_spec)
     try:
         link = FswLink(mavlink_url, params=config.link, signing_key=signing_key)
@@ -116,6 +117,24 @@ def run_fsw(mavlink_url: str, camera_spec: str, config: FswConfig,
 
 
 # --------------------------------------------------------------------------- serving many runs
+
+
+def prefetch_imports() -> threading.Thread:
+    """Import what the guidance step imports on first use (scipy.ndimage, scipy.signal) on a thread of its own.
+
+    A start is not held up by them (a third of a second and more), and the first
+    cycle that needs them finds them loaded, or waits only for what is left.
+    """
+
+    def load() -> None:
+        from avgs_fsw.core import labrating, spot
+
+        spot._ndi()
+        labrating._sps()
+
+    t = threading.Thread(target=load, name="fsw-prefetch", daemon=True)
+    t.start()
+    return t
 
 
 @dataclass
@@ -223,6 +242,7 @@ def serve_fsw(mavlink_url: str, camera_spec: str, base: Mapping[str, Any] | None
             replies.write(json.dumps(obj, separators=(",", ":"), default=str) + "\n")
             replies.flush()
 
+    prefetch_imports()
     camera = open_checked(camera_spec)
     control = _Control(requests)
     oracles: dict[tuple[str, float, float, str], HazardOracle] = {}

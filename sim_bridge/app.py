@@ -58,6 +58,7 @@ from sim_bridge.camera.gimbal import GimbalCommand, GimbalState, camera_attitude
 from sim_bridge.camera.params import GimbalParams
 from sim_bridge.camera.radiance_map import RadianceMap
 from sim_bridge.camera.render import take_scan
+from sim_bridge.camera.sensor import normal_table
 from sim_bridge.camera_server import CameraServer, CameraServerOptions, info_from_camera_params
 from sim_bridge.errors import SimError
 from sim_bridge.lander import (
@@ -195,6 +196,7 @@ class World:
         t0 = time.perf_counter()
         if scene is None:
             scene = build_scene(scenario, self.surface_seed)
+        normal_table()  # the camera noise's table, built here rather than in the first scan
         self.surface: Surface = scene.surface
         self.scene = scene
         self.setup_s = time.perf_counter() - t0

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from avgs_fsw.core.workspace import work_f64
 from avgs_fsw.errors import InputError
 
 
@@ -37,9 +38,13 @@ def _abs_dev_sum(values: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     arithmetic, less cancellation on a bright, low-contrast subframe, and exactly zero
     on a constant one.
     """
-    shifted = values - values[..., :1, :1]
+    # in a work array when the samples are C-ordered (a fresh result would be laid out the same way)
+    work = work_f64("contrast.shifted", values.shape) if values.flags.c_contiguous else None
+    shifted = np.subtract(values, values[..., :1, :1], out=work)
     mean = shifted.mean(axis=(-2, -1), keepdims=True)
-    out: npt.NDArray[np.float64] = np.abs(shifted - mean).sum(axis=(-2, -1))
+    np.subtract(shifted, mean, out=shifted)  # in place: one work array, not three
+    np.abs(shifted, out=shifted)
+    out: npt.NDArray[np.float64] = shifted.sum(axis=(-2, -1))
     return out
 
 

@@ -22,9 +22,10 @@ in lockstep simulation, real-time HIL and tests, with the same results.
 from __future__ import annotations
 
 import enum
+import functools
 import logging
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -47,6 +48,7 @@ from avgs_fsw.core.geometry import (
 from avgs_fsw.core.impact import (
     REST_SPEED_MPS,
     ImpactPrediction,
+    PathSample,
     bias_free_velocity,
     predict_impact,
 )
@@ -76,6 +78,7 @@ from avgs_fsw.core.steering import (
 )
 from avgs_fsw.core.texture import gradient_contrast
 from avgs_fsw.core.vehicle import VehicleState
+from avgs_fsw.core.workspace import work_f64
 from avgs_fsw.errors import InputError, ParamError
 from avgs_fsw.params import param
 
@@ -711,7 +714,12 @@ def _low(params: GuidanceParams, alt_m: float) -> bool:
 
 
 def _score(scan: Scan, params: GuidanceParams, alt_m: float | None = None) -> npt.NDArray[np.float64]:
-    values = np.asarray(scan.subframes, dtype=np.float64)
+    raw = np.asarray(scan.subframes)
+    if raw.dtype == np.float64 or not raw.flags.c_contiguous:
+        values = np.asarray(raw, dtype=np.float64)
+    else:  # the float64 copy in a work array (a fresh one costs more than the scoring)
+        values = work_f64("guidance.samples", raw.shape)
+        np.copyto(values, raw, casting="unsafe")
     kind = params.fom
     if alt_m is not None and _low(params, alt_m) and params.fom_low != "same":
         kind = params.fom_low
@@ -752,40 +760,88 @@ def achieved_displacement(bias0_ne_mps: tuple[float, float], v0_ne_mps: tuple[fl
     bias it has applied now, until the constant-velocity phase, where the
     vehicle drops any bias. The integral of the applied bias is the displacement.
     """
+    return achieved_displacements(bias0_ne_mps, (v0_ne_mps,), duration_s, pred, params, step_s)[0]
+
+
+def achieved_displacements(bias0_ne_mps: tuple[float, float], v0s_ne_mps: Sequence[tuple[float, float]],
+                           duration_s: float, pred: ImpactPrediction, params: GuidanceParams,
+                           step_s: float = 0.25) -> list[tuple[float, float]]:
+    """`achieved_displacement` of several plans of the same duration from the same applied bias."""
     t_end = pred.time_to_cv_s
     if t_end <= 0.0:
-        return (0.0, 0.0)
-    n = max(1, int(math.ceil(t_end / step_s)))
-    h = t_end / n
+        return [(0.0, 0.0) for _ in v0s_ne_mps]
+    h_cv = params.contour.const_velocity_alt_m
+    env_per_s = params.bias_envelope_per_s
+    h, env = _response_grid(t_end, pred.path, h_cv, env_per_s, step_s)
+    decay = _decay(t_end, step_s, duration_s)
+    tau = params.bias_response_s
+    amax = params.bias_max_accel_mps2
+    lag = tau if tau > 0.0 else h  # the command is followed over tau (0: within the step)
+    return [_displacement(bias0_ne_mps, v0_ne_mps, decay, env, h, lag, amax, env_per_s > 0.0)
+            for v0_ne_mps in v0s_ne_mps]
+
+
+def _displacement(bias0_ne_mps: tuple[float, float], v0_ne_mps: tuple[float, float], decay: tuple[float, ...],
+                  env: tuple[float, ...], h: float, lag: float, amax: float, clip_env: bool) -> tuple[float, float]:
+    """The loop of `achieved_displacement` in Python: the response of `estimate_bias`, one step of h a time.
+
+    Locals and lists, not numpy scalars (the same floats, faster).
+    """
+    hypot = math.hypot
+    v0n, v0e = v0_ne_mps
+    v0 = hypot(v0n, v0e)
+    bn, be = bias0_ne_mps
+    dn = de = 0.0
+    for f, env_k in zip(decay, env, strict=True):
+        cn = v0n * f
+        ce = v0e * f
+        if clip_env:
+            vf = v0 * f
+            if vf > env_k:
+                scale = env_k / vf
+                cn = cn * scale
+                ce = ce * scale
+        rn = (cn - bn) / lag
+        re = (ce - be) / lag
+        r = hypot(rn, re)
+        if r > amax:
+            rn = rn * amax / r
+            re = re * amax / r
+        n1 = bn + rn * h
+        e1 = be + re * h
+        dn += 0.5 * (bn + n1) * h
+        de += 0.5 * (be + e1) * h
+        bn = n1
+        be = e1
+    return (dn, de)
+
+
+@functools.lru_cache(maxsize=16)
+def _response_grid(t_end_s: float, path: tuple[PathSample, ...], h_cv_m: float, env_per_s: float,
+                   step_s: float) -> tuple[float, tuple[float, ...]]:
+    """The steps of `achieved_displacement` to `t_end_s`: their length and the bias envelope at each.
+
+    The same for every plan tried in one cycle (one prediction), so worked out once.
+    """
+    n = max(1, int(math.ceil(t_end_s / step_s)))
+    h = t_end_s / n
     mids = (np.arange(n) + 0.5) * h
-    path = pred.path
     if len(path) > 1:
         alts = np.interp(mids, [p[0] for p in path], [p[3] for p in path])
     else:
-        alts = np.full(n, params.contour.const_velocity_alt_m)
-    env = params.bias_envelope_per_s * np.maximum(alts - params.contour.const_velocity_alt_m, 0.0)
+        alts = np.full(n, h_cv_m)
+    env = env_per_s * np.maximum(alts - h_cv_m, 0.0)
+    return h, tuple(env.tolist())
+
+
+@functools.lru_cache(maxsize=64)
+def _decay(t_end_s: float, step_s: float, duration_s: float) -> tuple[float, ...]:
+    """The linear decay 1 - t / T of a plan `duration_s` long at the middle of each step to `t_end_s`."""
+    n = max(1, int(math.ceil(t_end_s / step_s)))
+    h = t_end_s / n
+    mids = (np.arange(n) + 0.5) * h
     decay = np.maximum(1.0 - mids / duration_s, 0.0) if duration_s > 0.0 else np.zeros(n)
-    tau = params.bias_response_s
-    amax = params.bias_max_accel_mps2
-    v0n, v0e = v0_ne_mps
-    v0 = math.hypot(v0n, v0e)
-    bn, be = bias0_ne_mps
-    dn = de = 0.0
-    for k in range(n):  # the same response as estimate_bias, one step of h
-        f = float(decay[k])
-        cn, ce = v0n * f, v0e * f
-        if params.bias_envelope_per_s > 0.0 and v0 * f > env[k]:
-            scale = float(env[k]) / (v0 * f)
-            cn, ce = cn * scale, ce * scale
-        rn, re = ((cn - bn) / tau, (ce - be) / tau) if tau > 0.0 else ((cn - bn) / h, (ce - be) / h)
-        r = math.hypot(rn, re)
-        if r > amax:
-            rn, re = rn * amax / r, re * amax / r
-        n1, e1 = bn + rn * h, be + re * h
-        dn += 0.5 * (bn + n1) * h
-        de += 0.5 * (be + e1) * h
-        bn, be = n1, e1
-    return (dn, de)
+    return tuple(decay.tolist())
 
 
 def _size_plan(s: GuidanceState, disp: tuple[float, float], pred: ImpactPrediction,
@@ -809,8 +865,10 @@ def _size_plan(s: GuidanceState, disp: tuple[float, float], pred: ImpactPredicti
     cap = min(params.steering.max_bias_speed_mps, params.steering.max_bias_accel_mps2 * ideal.duration_s)
     # Secant iteration on the amplitude (the rate limit makes the response a little nonlinear).
     a_prev, f_prev = 0.0, 0.0
+    got_amp: float | None = None  # the amplitude `got` is the displacement of
     for _ in range(5):
         got = achieved_displacement(b0, (u[0] * amp, u[1] * amp), ideal.duration_s, pred, params)
+        got_amp = amp
         along = (got[0] - free[0]) * u[0] + (got[1] - free[1]) * u[1]
         if abs(along - dist) <= 1e-3 * dist or along <= 1e-9 or amp == a_prev:
             break
@@ -820,7 +878,8 @@ def _size_plan(s: GuidanceState, disp: tuple[float, float], pred: ImpactPredicti
             break
         amp = min(max(amp + (dist - along) / slope, 0.0), cap)
     v0 = (u[0] * amp, u[1] * amp)
-    got = achieved_displacement(b0, v0, ideal.duration_s, pred, params)
+    if got_amp != amp:
+        got = achieved_displacement(b0, v0, ideal.duration_s, pred, params)
     short = math.hypot(disp[0] - got[0], disp[1] - got[1]) > 0.01 * max(math.hypot(*disp), 1.0)
     limited_by = ("speed" if params.steering.max_bias_speed_mps <= params.steering.max_bias_accel_mps2
                   * ideal.duration_s else "accel") if short else None
@@ -830,7 +889,14 @@ def _size_plan(s: GuidanceState, disp: tuple[float, float], pred: ImpactPredicti
 def _drift(s: GuidanceState, pred: ImpactPrediction,
            params: GuidanceParams) -> tuple[tuple[float, float], tuple[float, float]]:
     """What the applied bias still flies with no new plan, and where the vehicle then lands (PIP + that)."""
-    free = achieved_displacement(s.bias_est_ne_mps, (0.0, 0.0), pred.time_to_cv_s, pred, params)
+    return _drift_from(s.bias_est_ne_mps, pred, params)
+
+
+@functools.lru_cache(maxsize=4)
+def _drift_from(bias_ne_mps: tuple[float, float], pred: ImpactPrediction,
+                params: GuidanceParams) -> tuple[tuple[float, float], tuple[float, float]]:
+    """`_drift`, worked out once a cycle (the plan, the reach and the divert weight all ask for it)."""
+    free = achieved_displacement(bias_ne_mps, (0.0, 0.0), pred.time_to_cv_s, pred, params)
     return free, (pred.impact_ne_m[0] + free[0], pred.impact_ne_m[1] + free[1])
 
 
@@ -838,7 +904,17 @@ def _column_pitch_m(centres: npt.NDArray[np.float64]) -> float:
     """Median ground distance between neighbouring subframe centres along a row (1 with one column)."""
     if centres.shape[1] < 2:
         return 1.0
-    return float(np.nanmedian(np.hypot(*np.diff(centres, axis=1).reshape(-1, 2).T)))
+    return _nanmedian(np.hypot(*np.diff(centres, axis=1).reshape(-1, 2).T))
+
+
+def _nanmedian(values: npt.NDArray[np.float64]) -> float:
+    """`np.nanmedian` of a few values (the same number: the median of those not NaN, NaN if none), without
+    its overhead of masked arrays and partitions."""
+    v = sorted(x for x in values.ravel().tolist() if not math.isnan(x))
+    if not v:
+        return math.nan
+    mid = len(v) // 2
+    return float(v[mid]) if len(v) % 2 else (v[mid - 1] + v[mid]) / 2.0
 
 
 def reachable(s: GuidanceState, centres: npt.NDArray[np.float64], pred: ImpactPrediction,
@@ -858,6 +934,7 @@ def reachable(s: GuidanceState, centres: npt.NDArray[np.float64], pred: ImpactPr
     pitch = _column_pitch_m(centres)
     tol = params.reach_tolerance * (pitch if math.isfinite(pitch) else 1.0)
     cap = min(params.steering.max_bias_speed_mps, params.steering.max_bias_accel_mps2 * max(t_go, 0.0))
+    tried: list[tuple[int, int, float, tuple[float, float]]] = []  # the centres a full plan is tried toward
     for r in range(rows):
         for c in range(cols):
             n, e = float(centres[r, c, 0]), float(centres[r, c, 1])
@@ -868,10 +945,12 @@ def reachable(s: GuidanceState, centres: npt.NDArray[np.float64], pred: ImpactPr
             if dist <= tol or cap <= 0.0 or t_go <= params.steering.min_time_to_go_s:
                 short[r, c] = dist
                 continue
-            u = (dn / dist, de / dist)
-            got = achieved_displacement(s.bias_est_ne_mps, (u[0] * cap, u[1] * cap), t_go, pred, params)
-            along = (got[0] - free[0]) * u[0] + (got[1] - free[1]) * u[1]
-            short[r, c] = max(dist - max(along, 0.0), 0.0)
+            tried.append((r, c, dist, (dn / dist, de / dist)))
+    gots = achieved_displacements(s.bias_est_ne_mps, [(u[0] * cap, u[1] * cap) for *_, u in tried], t_go, pred,
+                                  params)
+    for (r, c, dist, u), got in zip(tried, gots, strict=True):
+        along = (got[0] - free[0]) * u[0] + (got[1] - free[1]) * u[1]
+        short[r, c] = max(dist - max(along, 0.0), 0.0)
     out = short <= tol
     if not out.any() and np.isfinite(short).any():
         out = short <= float(np.min(short)) + tol  # none in reach: the nearest misses
@@ -898,9 +977,9 @@ def reach_mask(s: GuidanceState, points_ne_m: npt.ArrayLike, pred: ImpactPredict
         return out0
     angles = np.arange(directions + 1) * (2.0 * math.pi / directions)
     along = np.empty(directions + 1)
-    for k, a in enumerate(angles[:-1]):
-        u = (math.cos(a), math.sin(a))
-        got = achieved_displacement(s.bias_est_ne_mps, (u[0] * cap, u[1] * cap), t_go, pred, params)
+    heads = [(math.cos(a), math.sin(a)) for a in angles[:-1]]
+    gots = achieved_displacements(s.bias_est_ne_mps, [(u[0] * cap, u[1] * cap) for u in heads], t_go, pred, params)
+    for k, (u, got) in enumerate(zip(heads, gots, strict=True)):
         along[k] = max((got[0] - free[0]) * u[0] + (got[1] - free[1]) * u[1], 0.0)
     along[-1] = along[0]
     reach = np.interp(np.mod(np.arctan2(de, dn), 2.0 * math.pi), angles, along)
@@ -1053,7 +1132,7 @@ def _near_site(centres: npt.NDArray[np.float64], s: GuidanceState,
         steps.append(np.hypot(*np.diff(centres, axis=1).reshape(-1, 2).T))
     if rows > 1:
         steps.append(np.hypot(*np.diff(centres, axis=0).reshape(-1, 2).T))
-    pitch = float(np.nanmedian(np.concatenate(steps))) if steps else math.nan
+    pitch = _nanmedian(np.concatenate(steps)) if steps else math.nan
     if not math.isfinite(pitch):
         return None
     d = np.hypot(centres[..., 0] - s.site_ne_m[0], centres[..., 1] - s.site_ne_m[1])
@@ -1067,9 +1146,9 @@ def _inside_bound(centres: npt.NDArray[np.float64], s: GuidanceState,
     if params.site_bound == "none" or s.site_bound_ne_m is None:
         return None
     n0, n1, e0, e1 = s.site_bound_ne_m
-    n = np.nan_to_num(centres[..., 0], nan=np.inf)
-    e = np.nan_to_num(centres[..., 1], nan=np.inf)
-    inside: npt.NDArray[np.bool_] = (n >= n0) & (n <= n1) & (e >= e0) & (e <= e1)
+    n = centres[..., 0]
+    e = centres[..., 1]
+    inside: npt.NDArray[np.bool_] = (n >= n0) & (n <= n1) & (e >= e0) & (e <= e1)  # NaN: outside
     return inside
 
 

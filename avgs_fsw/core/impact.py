@@ -17,6 +17,7 @@ impact point.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from avgs_fsw.core.contour import DescentContour
@@ -75,6 +76,37 @@ def _finite(values: tuple[float, ...], what: str) -> None:
         raise InputError(f"{what} {values}: need finite numbers")
 
 
+def throttle_law(contour: DescentContour, accel_min_mps2: float = 0.0,
+                 accel_max_mps2: float = math.inf) -> Callable[[float, float, float], float]:
+    """`contour.thrust_accel_mps2` as a function of (speed, cos psi, altitude), its constants taken out.
+
+    The same operations in the same order (the same numbers); for the prediction's loop, which
+    calls it four times a step and has the cosine already.
+    """
+    g = contour.gravity_mps2
+    h_cv = contour.const_velocity_alt_m
+    top = contour.top_speed_mps
+    decel = contour.decel_mps2
+    cs2 = contour.const_speed_mps**2
+    two_decel = 2.0 * decel
+    gain = contour.speed_gain_per_s
+    sqrt = math.sqrt
+
+    def thrust(v: float, c: float, h: float) -> float:
+        above = h - h_cv
+        if above <= 0.0:
+            v_ref = min(top, sqrt(cs2 + two_decel * 0.0))
+            slope = 0.0
+        else:
+            v_dec = sqrt(cs2 + two_decel * above)
+            v_ref = min(top, v_dec)
+            slope = 0.0 if v_dec >= top else decel / v_dec
+        wanted = -slope * v * c - gain * (v - v_ref)
+        return min(max(g * c - wanted, accel_min_mps2), accel_max_mps2)
+
+    return thrust
+
+
 def predict_impact(
     pos_ned_m: tuple[float, float, float],
     vel_ned_mps: tuple[float, float, float],
@@ -127,11 +159,13 @@ def predict_impact(
         return ImpactPrediction((n0, e0), t_go, 0.0, 0.0, heading, speed, path)
 
     g = contour.gravity_mps2
-    thrust = contour.thrust_accel_mps2
+    thrust = throttle_law(contour, a_min, a_max)
+    sin, cos = math.sin, math.cos
 
     def deriv(v: float, p: float, h: float) -> tuple[float, float, float, float]:
-        a_t = thrust(v, p, h, a_min, a_max)
-        s, c = math.sin(p), math.cos(p)
+        c = cos(p)
+        a_t = thrust(v, c, h)
+        s = sin(p)
         dpsi = -g * s / v if v > 1e-9 else 0.0
         return -a_t + g * c, dpsi, -v * c, v * s
 
@@ -148,7 +182,7 @@ def predict_impact(
                 r + w * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]))
 
     t, v, p, h, r = 0.0, speed, psi, float(alt_agl_m), 0.0
-    samples: list[PathSample] = [(0.0, n0, e0, h)] if keep_path else []
+    samples = [(0.0, n0, e0, h)] if keep_path else []
     next_sample = path_spacing_s
     while True:
         # Shorter steps while the speed is low: V dpsi/dt = -g sin psi is stiff as V -> 0.
@@ -176,6 +210,12 @@ def predict_impact(
         if abs(nh - h_cv) < 1e-7:
             break
     t, v, r = t + dt_cross, nv, nr
+    return _prediction(n0, e0, ch, sh, heading, h_cv, v_cv, t, v, r, samples, keep_path)
+
+
+def _prediction(n0: float, e0: float, ch: float, sh: float, heading: float, h_cv: float, v_cv: float, t: float,
+                v: float, r: float, samples: list[PathSample], keep_path: bool) -> ImpactPrediction:
+    """The prediction from the integration's end at the constant-velocity altitude (time t, speed v, downrange r)."""
     t_go = t + h_cv / v_cv
     impact = (n0 + r * ch, e0 + r * sh)
     if keep_path:

@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from avgs_fsw.core.workspace import work_f64
 from avgs_fsw.errors import InputError, ParamError
 from avgs_fsw.params import param
 
@@ -133,6 +135,44 @@ def _filter(sos: npt.NDArray[np.float64] | None, x: npt.NDArray[np.float64],
     return result
 
 
+@functools.cache
+def _sos_kernel() -> Callable[[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]], None] | None:
+    """scipy's compiled loop behind `sosfilt` (filters a C-ordered float64 batch in place), or None.
+
+    `sosfilt` copies its input and its initial state on every call; calling the loop on work
+    arrays instead saves those copies, with the same arithmetic. Not public in scipy: if a
+    release moves it, `sosfilt` itself is used.
+    """
+    try:
+        from scipy.signal._sosfilt import _sosfilt
+    except ImportError:  # pragma: no cover - depends on the scipy release
+        return None
+    kernel: Callable[[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]], None] = _sosfilt
+    return kernel
+
+
+def _filter_into(sos: npt.NDArray[np.float64], x: npt.NDArray[np.float64],
+                 out: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """`_filter(sos, x, zero_phase=False)` written into `out` (C-ordered, x's shape): the same numbers."""
+    zi = np.ascontiguousarray(_zi(sos.tobytes(), sos.shape[0])[None, :, :] * x[:, None, :1])
+    np.copyto(out, x)
+    kernel = _sos_kernel()
+    if kernel is None:  # pragma: no cover - depends on the scipy release
+        out[...] = _filter(sos, x, False)
+    else:
+        kernel(np.ascontiguousarray(sos), out, zi)
+    return out
+
+
+def lab_filter(sos: npt.NDArray[np.float64], x: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """Each row of x (batch, time) through the second-order sections `sos`, causally, starting settled on its
+    first sample: `scipy.signal.sosfilt` with that initial state, without its copies."""
+    v = np.ascontiguousarray(x, dtype=np.float64)
+    if v.ndim != 2:
+        raise InputError(f"signals of shape {v.shape}: need (batch, time)")
+    return _filter_into(np.asarray(sos, dtype=np.float64), v, np.empty_like(v))
+
+
 def _as_raster_input(a: npt.ArrayLike, what: str) -> npt.NDArray[np.float64]:
     arr = np.asarray(a)
     if arr.ndim < 2 or arr.shape[-1] < 1 or arr.shape[-2] < 1:
@@ -188,12 +228,24 @@ def lab_channels(subframes: npt.ArrayLike, params: LabRatingParams | None = None
     sig, mask = _raster(flat, p.retrace_samples)
     fs = p.pixel_clock_hz
     order = p.filter_order
-    clean = _filter(_sos("lowpass", order, (p.noise_lowpass_hz,), fs), sig, p.zero_phase)
-    dc = _filter(_sos("lowpass", order, (p.dc_lowpass_hz,), fs), clean, p.zero_phase)
-    mid = _filter(_sos("bandpass", order, tuple(p.mid_band_hz), fs), clean, p.zero_phase)
-    high = _filter(_sos("bandpass", order, tuple(p.high_band_hz), fs), clean, p.zero_phase)
+    noise = _sos("lowpass", order, (p.noise_lowpass_hz,), fs)
+    bands = (_sos("lowpass", order, (p.dc_lowpass_hz,), fs), _sos("bandpass", order, tuple(p.mid_band_hz), fs),
+             _sos("bandpass", order, tuple(p.high_band_hz), fs))
     all_active = bool(mask.all())
     avg = np.empty((flat.shape[0], 3), dtype=np.float64)
+    if all_active and not p.zero_phase and sig.flags.c_contiguous:
+        # in two work arrays: the cleaned signal, and each channel in turn, rectified in place
+        clean = sig if noise is None else _filter_into(noise, sig, work_f64("lab.clean", sig.shape))
+        for k, sos in enumerate(bands):
+            if sos is None:
+                avg[:, k] = np.abs(clean).mean(axis=1)
+                continue
+            y = _filter_into(sos, clean, work_f64("lab.channel", sig.shape))
+            np.abs(y, out=y)
+            avg[:, k] = y.mean(axis=1)
+        return avg.reshape((*lead, 3))
+    clean = _filter(noise, sig, p.zero_phase)
+    dc, mid, high = (_filter(sos, clean, p.zero_phase) for sos in bands)
     for k, y in enumerate((dc, mid, high)):
         active = y if all_active else y[:, mask]
         avg[:, k] = np.abs(active).mean(axis=1)

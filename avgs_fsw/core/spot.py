@@ -19,29 +19,84 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy import ndimage
 
 from avgs_fsw.core.scan import ScanRequest
+from avgs_fsw.core.workspace import work_f64
 from avgs_fsw.errors import InputError
+
+
+def _ndi() -> Any:
+    """scipy.ndimage, imported on first use (a third of a second of start-up; `prefetch` imports it early)."""
+    from scipy import ndimage
+
+    return ndimage
 
 
 def mosaic(subframes: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """The subframes (rows, cols, lines, elements) laid side by side: (rows * lines, cols * elements)."""
-    v = np.asarray(subframes, dtype=np.float64)
+    v = _as_subframes(subframes)
+    rows, cols, lines, elems = v.shape
+    return _mosaic_into(v, np.empty((rows * lines, cols * elems), dtype=np.float64))
+
+
+def _as_subframes(subframes: npt.ArrayLike) -> npt.NDArray[np.generic]:
+    v = np.asarray(subframes)
     if v.ndim != 4:
         raise InputError(f"subframes of shape {v.shape}: need (rows, cols, lines, elements)")
+    if v.dtype.kind not in "biuf":
+        raise InputError(f"subframes of type {v.dtype}: need real numbers")
+    return v
+
+
+def _mosaic_into(v: npt.NDArray[np.generic], out: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """`mosaic` of checked subframes, written into `out`: one copy, cast on the way (exact in float64)."""
     rows, cols, lines, elems = v.shape
-    return np.ascontiguousarray(v.transpose(0, 2, 1, 3).reshape(rows * lines, cols * elems))
+    out.reshape(rows, lines, cols, elems)[...] = v.transpose(0, 2, 1, 3)
+    return out
 
 
-def _box_sums(a: npt.NDArray[np.float64], w: int) -> npt.NDArray[np.float64]:
-    """Sums over every w x w window of `a` (valid windows only), from an integral image."""
-    s = np.zeros((a.shape[0] + 1, a.shape[1] + 1), dtype=np.float64)
-    s[1:, 1:] = a.cumsum(axis=0).cumsum(axis=1)
-    out: npt.NDArray[np.float64] = s[w:, w:] - s[:-w, w:] - s[w:, :-w] + s[:-w, :-w]
+def _work_mosaic(subframes: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """`mosaic` in this thread's work array (an intermediate: overwritten by the next call)."""
+    v = _as_subframes(subframes)
+    rows, cols, lines, elems = v.shape
+    return _mosaic_into(v, work_f64("spot.mosaic", (rows * lines, cols * elems)))
+
+
+def _window_sums(a: npt.NDArray[np.float64], w: int, step: int) -> npt.NDArray[np.float64]:
+    """Sums of `w` consecutive rows of `a`, starting every `step` rows (as many windows as fit).
+
+    From sums of blocks of `step` rows, so each sample is added once or twice, not once per window
+    that holds it, and the work is vector additions of whole rows.
+    """
+    n = (a.shape[0] - w) // step + 1
+    q, rem = divmod(w, step)
+    out = np.zeros((n, *a.shape[1:]), dtype=np.float64)
+    if q:
+        full = n + q - 1
+        blocks = a[:full * step:step].copy()  # row k of a block, added in order
+        for k in range(1, step):
+            blocks += a[k:full * step:step]
+        for j in range(q):
+            out += blocks[j:j + n]
+    for i in range(rem):
+        start = q * step + i
+        out += a[start:start + (n - 1) * step + 1:step]
+    return out
+
+
+def _box_sums(a: npt.NDArray[np.float64], w: int, step: int = 1) -> npt.NDArray[np.float64]:
+    """Sums over every w x w window of `a` (valid windows only, every `step`-th along each axis).
+
+    Summed directly, down the columns then along the rows: no differences of a running (integral)
+    image, whose rounding grows with the image; the two agree to that rounding, exactly when the
+    sums are exact (float32 samples of one scan's range).
+    """
+    down = _window_sums(a, w, step)
+    out: npt.NDArray[np.float64] = _window_sums(np.ascontiguousarray(down.T), w, step).T
     return out
 
 
@@ -70,7 +125,7 @@ def spot_map(subframes: npt.ArrayLike, request: ScanRequest, window_samples: int
     absolute difference over its mean level, so a dark, shadowed patch is not
     taken for a smooth one.
     """
-    m = mosaic(subframes)
+    m = _work_mosaic(subframes)
     if not np.all(np.isfinite(m)):
         raise InputError("subframes hold NaN or infinite values")
     h, w = m.shape
@@ -80,13 +135,7 @@ def spot_map(subframes: npt.ArrayLike, request: ScanRequest, window_samples: int
     step = max(1, win // 4) if stride is None else int(stride)
     if step < 1:
         raise InputError(f"stride {stride}: need >= 1")
-    g = np.zeros_like(m)
-    dy = np.abs(np.diff(m, axis=0))
-    dx = np.abs(np.diff(m, axis=1))
-    g[:-1, :] += dy
-    g[:, :-1] += dx
-    tex = _box_sums(g, win)[::step, ::step]
-    level = np.abs(_box_sums(m, win)[::step, ::step])
+    tex, level = _texture_sums(m, win, step)
     floor = 1e-6 * max(float(level.max()), 1e-12)
     score = tex / np.maximum(level, floor)
     half = request.half_width_tan
@@ -99,6 +148,21 @@ def spot_map(subframes: npt.ArrayLike, request: ScanRequest, window_samples: int
     centre[..., 0] = u[None, :]
     centre[..., 1] = v[:, None]
     return SpotMap(score, level / (win * win), centre, win, step)
+
+
+def _texture_sums(m: npt.NDArray[np.float64], win: int,
+                  step: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """The texture and |level| box sums of `spot_map` in numpy."""
+    h, w = m.shape
+    # |neighbour differences| down the lines, then those along them added (zero past the last of each)
+    g = work_f64("spot.texture", (h, w))
+    np.subtract(m[1:], m[:-1], out=g[:-1])
+    np.abs(g[:-1], out=g[:-1])
+    g[-1] = 0.0
+    dx = np.subtract(m[:, 1:], m[:, :-1], out=work_f64("spot.dx", (h, w - 1)))
+    np.abs(dx, out=dx)
+    g[:, :-1] += dx
+    return _box_sums(g, win, step), np.abs(_box_sums(m, win, step))
 
 
 def at_window_centres(values: npt.ArrayLike, spots: SpotMap) -> npt.NDArray[np.float64]:
@@ -138,16 +202,16 @@ def shadow_clearance(subframes: npt.ArrayLike, sample_m: float, threshold: float
     if not 0.0 < threshold < 1.0:
         raise InputError(f"shadow threshold {threshold}: need 0 < threshold < 1")
     k = max(1, int(round(local_m / sample_m)))
-    local = ndimage.uniform_filter(m, size=k, mode="reflect")
+    local = _ndi().uniform_filter(m, size=k, mode="reflect")
     dark = m < (1.0 - threshold) * local
-    labels, count = ndimage.label(dark)
+    labels, count = _ndi().label(dark)
     if count == 0:
         return np.full(m.shape, np.inf)
     area_m2 = np.bincount(labels.ravel())[1:] * sample_m * sample_m
     large = np.concatenate([[False], area_m2 >= min_area_m2])[labels]
     if not large.any():
         return np.full(m.shape, np.inf)
-    out: npt.NDArray[np.float64] = ndimage.distance_transform_edt(~large) * sample_m
+    out: npt.NDArray[np.float64] = _ndi().distance_transform_edt(~large) * sample_m
     return out
 
 
@@ -206,18 +270,18 @@ def relief_heights(subframes: npt.ArrayLike, sample_m: float, toward_sun_xy: tup
     bb, aa = np.mgrid[0:side, 0:side].astype(np.float64)
     aa -= half
     bb -= half
-    rotated = ndimage.map_coordinates(m, [cy + aa * s + bb * c, cx + aa * c - bb * s], order=1, mode="reflect")
+    rotated = _ndi().map_coordinates(m, [cy + aa * s + bb * c, cx + aa * c - bb * s], order=1, mode="reflect")
     k_level = max(3, int(round(level_m / sample_m)))
-    flat = np.maximum(ndimage.uniform_filter(rotated, size=k_level, mode="reflect"), 1e-12)
+    flat = np.maximum(_ndi().uniform_filter(rotated, size=k_level, mode="reflect"), 1e-12)
     e = math.radians(sun_elevation_deg)
     tilt = e - np.arcsin(np.clip(rotated / flat * math.sin(e), 0.0, 1.0))
     slope = np.tan(tilt)
     z = np.cumsum(slope, axis=1) * sample_m
     k_hp = max(3, int(round(highpass_m / sample_m)))
-    z -= ndimage.uniform_filter1d(z, size=k_hp, axis=1, mode="nearest")
+    z -= _ndi().uniform_filter1d(z, size=k_hp, axis=1, mode="nearest")
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
     dx, dy = xx - cx, yy - cy
-    out: npt.NDArray[np.float64] = ndimage.map_coordinates(
+    out: npt.NDArray[np.float64] = _ndi().map_coordinates(
         z, [half - dx * s + dy * c, half + dx * c + dy * s], order=1, mode="nearest")
     return out
 
@@ -235,7 +299,7 @@ def relief_score(heights_m: npt.ArrayLike, spots: SpotMap, footprint_samples: in
     z = np.asarray(heights_m, dtype=np.float64)
     if footprint_samples < 1:
         raise InputError(f"footprint of {footprint_samples} samples: need >= 1")
-    top = ndimage.maximum_filter(z, size=int(footprint_samples), mode="nearest")
+    top = _ndi().maximum_filter(z, size=int(footprint_samples), mode="nearest")
     at = np.maximum(at_window_centres(top, spots), 0.0)
     out: npt.NDArray[np.float64] = at + 0.02 + texture_weight * relative_texture(spots)
     return out

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from avgs_fsw.core.workspace import work_f64
 from avgs_fsw.errors import InputError
 
 
@@ -30,7 +31,19 @@ def gradient_contrast(subframes: npt.ArrayLike) -> npt.NDArray[np.float64]:
     v = values.astype(np.float64, copy=False)
     if not np.all(np.isfinite(v)):
         raise InputError("subframes hold NaN or infinite values")
-    high = np.abs(np.diff(v, axis=2)).mean(axis=(2, 3)) + np.abs(np.diff(v, axis=3)).mean(axis=(2, 3))
+    if v.flags.c_contiguous:
+        # |differences| down the lines, then along them, in one work array (the numbers of np.diff)
+        rows, cols, lines, elems = v.shape
+        n_lines = rows * cols * (lines - 1) * elems
+        work = work_f64("texture.differences", (n_lines + rows * cols * lines * (elems - 1),))
+        d_lines = work[:n_lines].reshape(rows, cols, lines - 1, elems)
+        d_elems = work[n_lines:].reshape(rows, cols, lines, elems - 1)
+        np.subtract(v[:, :, 1:, :], v[:, :, :-1, :], out=d_lines)
+        np.subtract(v[:, :, :, 1:], v[:, :, :, :-1], out=d_elems)
+        np.abs(work, out=work)
+        high = d_lines.mean(axis=(2, 3)) + d_elems.mean(axis=(2, 3))
+    else:
+        high = np.abs(np.diff(v, axis=2)).mean(axis=(2, 3)) + np.abs(np.diff(v, axis=3)).mean(axis=(2, 3))
     level = np.abs(v.mean(axis=(2, 3)))
     floor = 1e-6 * max(float(level.max()), 1e-12)
     out: npt.NDArray[np.float64] = high / np.maximum(level, floor)

@@ -1,13 +1,37 @@
-"""Guidance benchmarks: the per-scan cost of the figures of merit and of the footprint-scale choice."""
+"""Guidance benchmarks: the guidance step over the cycles of real landings, and the per-scan cost of its parts.
+
+`guidance.step` flies one lockstep landing of each mode on paper-lab (seed 3)
+in this process: the simulator's world (`sim_bridge.app.World`: the
+scenario's surface, lander, gimbal and rendered camera) and the guidance step,
+cycle by cycle as the executive runs it (the outstanding request placed again
+for the pose at exposure, the scan taken, the step, its gimbal pointing and
+bias flown to the next boundary). Each cycle's state and inputs are kept, and
+the step is then timed on every one of them, the least of `repeats` runs each: `step_ms` for
+the default mode (guided), `lab_step_ms` and `digital_step_ms` for the paper's
+modes, every cycle of the landing counted (standby, track, locked), with the
+aim at the 99th percentile. `guidance.per_scan` times the figures of merit and
+the footprint-scale scores on random 3 x 3 x 100 x 100 scans.
+"""
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping, Sequence
+from functools import cache
 
 import numpy as np
 
 from avgs_fsw.core.contrast import digital_foms
+from avgs_fsw.core.guidance import (
+    GuidanceInputs,
+    GuidanceParams,
+    GuidanceState,
+    Mode,
+    initial_state,
+    place_for_exposure,
+    step,
+)
 from avgs_fsw.core.scan import ScanRequest
 from avgs_fsw.core.spot import (
     best_spot,
@@ -18,7 +42,72 @@ from avgs_fsw.core.spot import (
     spot_map,
 )
 from avgs_fsw.core.texture import gradient_contrast
+from avgs_fsw.executive import pose_at_exposure
+from avgs_fsw.params import from_mapping
 from hil.bench import Benchmark, Target
+from hil.errors import HilError
+from hil.sil import guidance_for_mode
+from sim_bridge.app import World
+from sim_bridge.scenario import load_scenario
+
+SCENARIO = "paper-lab"
+SEED = 3
+MODES = {"step_ms": "guided", "lab_step_ms": "guided-lab", "digital_step_ms": "guided-digital"}
+_US = 1_000_000
+_MAX_CYCLES = 400
+
+
+@cache
+def landing_cycles(scenario_name: str = SCENARIO, seed: int = SEED, mode: str = "guided",
+                   ) -> tuple[GuidanceParams, tuple[tuple[GuidanceState, GuidanceInputs], ...]]:
+    """The parameters and every cycle's (state, inputs) of one lockstep landing flown in this process."""
+    scenario = load_scenario(scenario_name)
+    params = from_mapping(GuidanceParams, guidance_for_mode(scenario, mode), where="guidance")
+    world = World(scenario, seed)
+    cycle_us = int(round(scenario.run.cycle_s * _US))
+    k = -(-world.t_us // cycle_us)
+    state = initial_state()
+    bias: tuple[float, float] | None = None
+    cycles: list[tuple[GuidanceState, GuidanceInputs]] = []
+    for _ in range(_MAX_CYCLES):
+        t_us = k * cycle_us
+        world.advance_to(t_us / _US, bias, 0.05)
+        vehicle = world.vehicle_state()
+        scan = None
+        if state.outstanding is not None:
+            state, request, _ = place_for_exposure(state, vehicle, t_us, params)
+            if request is not None:
+                scan = pose_at_exposure(world.render(request), vehicle, params)
+        inputs = GuidanceInputs(t_us, vehicle, scan)
+        cycles.append((state, inputs))
+        state, cmds, _ = step(state, inputs, params)
+        if cmds.gimbal_pitch_yaw_deg is not None:
+            world.point_gimbal(math.radians(cmds.gimbal_pitch_yaw_deg[0]), math.radians(cmds.gimbal_pitch_yaw_deg[1]))
+        if cmds.bias_vel_ne_mps is not None:  # else the bias in force is held, as the vehicle does
+            bias = cmds.bias_vel_ne_mps
+        if state.mode is Mode.LANDED:
+            return params, tuple(cycles)
+        k += 1
+    raise HilError(f"guidance benchmark: the {mode} landing on {scenario_name} (seed {seed}) did not touch down "
+                   f"in {_MAX_CYCLES} cycles")
+
+
+def _step(repeats: int) -> Mapping[str, Sequence[float]]:
+    """Wall time of `guidance.step` on each cycle of a landing of each mode, the least of `repeats` runs
+    (the step's own cost, not the machine's other work)."""
+    out: dict[str, list[float]] = {}
+    for metric, mode in MODES.items():
+        params, cycles = landing_cycles(mode=mode)
+        for s, inputs in cycles[:3]:  # warm: first-use imports and caches are not a cycle's cost
+            step(s, inputs, params)
+        best = [math.inf] * len(cycles)
+        for _ in range(max(repeats, 1)):
+            for k, (s, inputs) in enumerate(cycles):
+                t0 = time.perf_counter()
+                step(s, inputs, params)
+                best[k] = min(best[k], (time.perf_counter() - t0) * 1e3)
+        out[metric] = best
+    return out
 
 
 def _per_scan(repeats: int) -> Mapping[str, Sequence[float]]:
@@ -55,6 +144,14 @@ def _per_scan(repeats: int) -> Mapping[str, Sequence[float]]:
 
 
 BENCHMARKS = [
+    Benchmark(
+        name="guidance.step",
+        run=_step,
+        units={metric: "ms" for metric in MODES},
+        targets={metric: Target(2.0, statistic="p99") for metric in MODES},
+        default_repeats=5,
+        group="guidance",
+    ),
     Benchmark(
         name="guidance.per_scan",
         run=_per_scan,

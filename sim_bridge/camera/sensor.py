@@ -15,20 +15,28 @@ sensor-noise model can afford.
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 
 import cv2
 import numpy as np
 import numpy.typing as npt
-from scipy.special import ndtri
 
 from sim_bridge.camera.params import CameraParams
 from sim_bridge.camera.workspace import Workspace
 
 F32 = npt.NDArray[np.float32]
 
-_NORMAL_TABLE: F32 = ndtri((np.arange(65536, dtype=np.float64) + 0.5) / 65536.0).astype(np.float32)
+@functools.cache
+def normal_table() -> F32:
+    """The inverse normal CDF at the 65536 bin centres (scipy.special, imported on first use: the simulator's
+    start-up does not wait for it; the world's set-up builds it)."""
+    from scipy.special import ndtri
+
+    table: F32 = ndtri((np.arange(65536, dtype=np.float64) + 0.5) / 65536.0).astype(np.float32)
+    table.setflags(write=False)
+    return table
 
 
 _LITTLE_ENDIAN = sys.byteorder == "little"
@@ -58,7 +66,7 @@ def normal_deviates(rng: np.random.Generator, shape: tuple[int, ...], out: F32 |
     """Standard normal deviates (float32) of the given shape, drawn from `rng` by table lookup."""
     k = uniform_u16(rng, shape)
     # Every 16-bit index is in the table, so "clip" changes nothing but skips the bounds checks.
-    return np.take(_NORMAL_TABLE, k, out=out, mode="clip")
+    return np.take(normal_table(), k, out=out, mode="clip")
 
 
 def psf_margin(params: CameraParams) -> int:

@@ -56,11 +56,11 @@ def test_uniform_u16_draws_what_integers_draws(kind: str) -> None:
 
 
 def test_normal_deviates_come_from_the_table_at_the_drawn_index() -> None:
-    from sim_bridge.camera.sensor import _NORMAL_TABLE
+    from sim_bridge.camera.sensor import normal_table
 
     k = np.random.default_rng(4).integers(0, 65536, size=(300, 300), dtype=np.uint16)
     z = normal_deviates(np.random.default_rng(4), (300, 300))
-    assert np.array_equal(z, _NORMAL_TABLE[k])
+    assert np.array_equal(z, normal_table()[k])
 
 
 def _scene() -> RadianceMap:

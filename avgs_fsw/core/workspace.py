@@ -1,0 +1,46 @@
+"""Work arrays kept from one cycle to the next, for the image arithmetic of the guidance step.
+
+A scan is 9 x 10^4 samples: every intermediate of its size is 0.7 MB, and a
+fresh one costs a page fault per 4 KiB the first time it is written (the
+allocator gives large freed blocks back to the system), which took more time
+than the arithmetic itself. As in flight software that allocates nothing in its
+rate group, each thread keeps one array per (name, shape, dtype) and hands it
+out again. Only intermediates live here: a function never returns one, and two
+uses of the same name in one computation are a bug (each call site has its own
+name). The numbers computed are the same as with fresh arrays.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import numpy.typing as npt
+
+_MAX_ARRAYS = 64
+"""Past this many arrays in one thread (shapes that come and go), the pool starts again."""
+
+_local = threading.local()
+
+
+def work_array(name: str, shape: tuple[int, ...], dtype: npt.DTypeLike = np.float64) -> npt.NDArray[np.generic]:
+    """This thread's work array `name` of `shape` and `dtype`, uninitialised (what the last user left)."""
+    pool: dict[tuple[str, tuple[int, ...], str], npt.NDArray[np.generic]] | None = getattr(_local, "pool", None)
+    if pool is None:
+        pool = {}
+        _local.pool = pool
+    dt = np.dtype(dtype)
+    key = (name, shape, dt.str)
+    arr = pool.get(key)
+    if arr is None:
+        if len(pool) >= _MAX_ARRAYS:
+            pool.clear()
+        arr = np.empty(shape, dtype=dt)
+        pool[key] = arr
+    return arr
+
+
+def work_f64(name: str, shape: tuple[int, ...]) -> npt.NDArray[np.float64]:
+    """`work_array` of float64."""
+    out: npt.NDArray[np.float64] = work_array(name, shape, np.float64)  # type: ignore[assignment]
+    return out
