@@ -566,13 +566,10 @@ class WorkerPair:
         self._timers.clear()
         fsw_done: dict[str, Any] = {}
         if self.fsw.popen.poll() is None:
-            try:
-                fsw_done = self.fsw.expect("done", rid, 15.0)
-            except WorkerError:
-                if self.fsw.popen.poll() is not None:
-                    raise
-                self.fsw.send({"op": "stop"})
-                fsw_done = self.fsw.expect("done", rid, 15.0)
+            # the landing is over: the flight software need not linger for a last answer the vehicle might
+            # ask again (a run it has already ended ignores this)
+            self.fsw.send({"op": "stop"})
+            fsw_done = self.fsw.expect("done", rid, 15.0)
         else:  # killed and not started again: the vehicle flew on without it; the next run gets a new one
             self.fsw.close()
             self._start_fsw()
