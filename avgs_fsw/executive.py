@@ -188,6 +188,7 @@ class Executive:
         self._last_rx_s = wall_clock()
         self._rx_seen = 0
         self._link_lost = False
+        self._link_was_lost = False
         self._stop = False
         self._refused_seen = _refused_frames(camera)
         self._rejections0 = _rejections(camera)
@@ -351,6 +352,9 @@ class Executive:
         self._take_param_changes(t_us, int(k))
         scan: Scan | None = None
         t_scan: float | None = None
+        if self._outstanding is None and self.state.outstanding is not None and self._link_was_lost:
+            self._outstanding = self.state.outstanding  # back from a lost link: the request still wanted
+        self._link_was_lost = False
         if self._outstanding is not None:
             # Place the scan again for the pose the camera has at this instant (its exposure).
             self.state, request, placed = place_for_exposure(self.state, self.link.latest_state(), t_us,
@@ -473,6 +477,7 @@ class Executive:
 
     def _lose_link(self, silent_s: float) -> None:
         self._link_lost = True
+        self._link_was_lost = True
         self.stats.link_losses += 1
         log.warning("vehicle link lost: silent for %.1f s%s", silent_s,
                     f" (giving up after {self.params.vehicle_timeout_s:g} s)" if self.params.vehicle_timeout_s
@@ -483,6 +488,8 @@ class Executive:
         # Step with no vehicle state: the guidance falls back and commands no steering on old data.
         self.state, cmds, events = step(self.state, GuidanceInputs(t_us, None, None), self.guidance)
         self.link.set_guidance_mode(avgs_mode(self.state.mode))
+        # no scan is taken while the link is gone; the guidance's own request (if any) is taken up again at
+        # the first cycle with the vehicle back, so that cycle can decide instead of timing the request out
         self._outstanding = None
         self._send(t_us // self._cycle_us, t_us, cmds)
         for ev in events:

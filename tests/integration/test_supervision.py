@@ -163,6 +163,10 @@ def test_a_blackout_is_logged_by_the_simulator_and_never_steered_through(
 
     events = [json.loads(ln) for ln in (tmp_path / "bo" / "events.jsonl").read_text().splitlines()]
     assert fault_outcomes(events)["stale_steering"] == 0
+    # back from the lost link, the first cycle takes up the scan the guidance still wanted and decides
+    back = next(e["t_us"] for e in events if e.get("event") == "link" and "back" in e["text"])
+    first = next(e for e in events if e.get("kind") == "cycle" and e["t_us"] >= back)
+    assert first["mode"] == "track" and first["commands"]["landing_target_ne_m"] is not None, first
     assert any(e.get("kind") == "cycle" and (e.get("state_age_ms") or 0) > 500 for e in events) or \
         any(e.get("event") == "link" for e in events)
 
