@@ -212,6 +212,9 @@ def test_runs_do_not_depend_on_what_the_worker_flew_before(tiny: Path, tmp_path:
     def key(raw: dict) -> str:
         # wall-clock facts aside: times, and how often the lockstep exchange re-sent (a slow cycle can cause one)
         rec = {k: v for k, v in raw["record"].items() if k not in ("wall_time_s", "setup_s", "timing", "link_quality")}
+        # a late copy of an answer (sent again after a re-send that crossed a slow cycle) counts as stale
+        rec["integrity"] = json.loads(json.dumps(rec["integrity"]))
+        rec["integrity"]["vehicle_link"].pop("stale_markers", None)
         summ = {k: v for k, v in raw["fsw"]["summary"].items() if k not in ("reanswers", "link_quality")}
         return json.dumps([rec, summ, raw["fsw"]["observed"]], sort_keys=True)
 
