@@ -444,7 +444,11 @@ def test_simulator_stops_mid_descent(how: str, landing_programs: Any, tmp_path: 
     assert events[lost]["text"].startswith("vehicle link lost")
     after = events[lost + 1:]
     assert any(e.get("event") == "fallback" and "no vehicle state" in e["text"] for e in after)
-    assert any(e.get("event") == "state" and e["data"]["new"] == "fallback" for e in after)
+    # in FALLBACK from the lost link on (or already: a kill during the cycle's scan query can make that
+    # cycle fall back for its late scan first)
+    states = [e for e in events[:lost] if e.get("event") == "state"]
+    assert (any(e.get("event") == "state" and e["data"]["new"] == "fallback" for e in after)
+            or (states and states[-1]["data"]["new"] == "fallback"))
     assert not any(e.get("event") == "decision" for e in after)
     stop = events[-1]
     assert stop["kind"] == "stop" and stop["link_losses"] == 1 and stop["mode"] == "fallback"
