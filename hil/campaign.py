@@ -583,6 +583,10 @@ class WorkerPair:
                              **({"scans": asdict(self.proxy.stats)} if self.proxy is not None else {})}
         if events_path is not None:
             raw["events_path"] = str(events_path)
+        from avgs_fsw.core.guidance import GuidanceParams
+
+        raw["state_timeout_s"] = float((fsw_config_.get("guidance") or {}).get(
+            "state_timeout_s", GuidanceParams().state_timeout_s))
         return raw
 
     def close(self) -> None:
@@ -609,14 +613,12 @@ class WorkerPair:
 # --------------------------------------------------------------------------- rows
 
 
-def fsw_config_state_timeout_s(spec: CampaignSpec, mode: str) -> float:
-    """The guidance's state timeout of a mode (what stale means for that run)."""
-    g = merge_mappings(CAMPAIGN_MODES.get(mode, {}), spec.guidance.get(mode, {}))
-    return float(g.get("state_timeout_s", 0.5))
+def fault_columns(raw: Mapping[str, Any]) -> dict[str, Any]:
+    """The fault and link-quality columns of a row: what was injected, what both sides counted, the outcomes.
 
-
-def fault_columns(raw: Mapping[str, Any], state_timeout_s: float) -> dict[str, Any]:
-    """The fault and link-quality columns of a row: what was injected, what both sides counted, the outcomes."""
+    Stale means older than the run's own guidance state timeout (`raw["state_timeout_s"]`, from the
+    configuration the flight software flew with).
+    """
     from hil.faults import fault_outcomes
 
     rec = raw.get("record") or {}
@@ -638,7 +640,7 @@ def fault_columns(raw: Mapping[str, Any], state_timeout_s: float) -> dict[str, A
                 with contextlib.suppress(ValueError):
                     events.append(json.loads(line))
     if events:
-        outcome = fault_outcomes(events, state_timeout_s)
+        outcome = fault_outcomes(events, float(raw.get("state_timeout_s", 0.5)))
         out["restarts"] = outcome["restarts"]
         resumed = outcome["resume_cycles"]
         out["resume_cycles"] = (None if not resumed or any(r is None for r in resumed)
@@ -682,7 +684,7 @@ def make_row(spec: CampaignSpec, task: RunTask, raw: Mapping[str, Any], sfv_full
     }
     if row["td_n_m"] is not None and aim[0] is not None:
         row["divert_m"] = math.hypot(row["td_n_m"] - aim[0], row["td_e_m"] - aim[1])
-    row.update(fault_columns(raw, fsw_config_state_timeout_s(spec, task.mode)))
+    row.update(fault_columns(raw))
     act = obs.get("activation") or {}
     if act:
         row["act_alt_m"] = act.get("alt_m")
