@@ -422,7 +422,8 @@ class Executive:
 
     def _send(self, k: int, t_us: int, cmds: Commands, *, scores: bool = True) -> None:
         if cmds.bias_vel_ne_mps is not None:
-            self.link.send_bias_velocity(BiasVelocity(t_us=t_us, vel_ne_mps=cmds.bias_vel_ne_mps))
+            self.link.send_bias_velocity(BiasVelocity(t_us=t_us, vel_ne_mps=cmds.bias_vel_ne_mps,
+                                                      decay_ne_mps2=cmds.bias_decay_ne_mps2 or (0.0, 0.0)))
         if cmds.landing_target_ne_m is not None:
             z = cmds.ground_z_ned_m if cmds.ground_z_ned_m is not None else 0.0
             n, e = cmds.landing_target_ne_m
@@ -599,7 +600,7 @@ def _jsonable(v: Any) -> Any:
 def _commands_json(c: Commands) -> dict[str, Any]:
     out = {k: _jsonable(getattr(c, k)) for k in (
         "bias_vel_ne_mps", "landing_target_ne_m", "gimbal_pitch_yaw_deg", "foms", "chosen_index",
-        "pip_ne_m", "predicted_impact_ne_m", "time_to_go_s")}
+        "pip_ne_m", "predicted_impact_ne_m", "time_to_go_s", "bias_decay_ne_mps2")}
     if c.scan_request is not None:
         r = c.scan_request
         out["scan_request"] = {"id": r.request_id, "center_tan": list(r.center_tan),

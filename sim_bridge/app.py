@@ -52,6 +52,7 @@ import numpy.typing as npt
 from avgs_fsw.camera.recording import ScanRecorder
 from avgs_fsw.core.rotation import quat_conjugate, quat_to_euler, rotate
 from avgs_fsw.core.scan import Scan, ScanRequest
+from avgs_fsw.core.steering import VEHICLE_BIAS_HOLD_S
 from avgs_fsw.core.vehicle import VehicleState
 from avgs_fsw.link.messages import BiasVelocity, Severity
 from sim_bridge.camera.gimbal import GimbalCommand, GimbalState, camera_attitude, step_gimbal
@@ -563,10 +564,23 @@ def _integrate(world: World, link: VehicleLink, server: CameraServer, t_end_s: f
 
 
 def _bias(world: World, cmd: BiasVelocity | None, sc: Scenario) -> tuple[float, float] | None:
-    """The bias command in force, unless it is older than the bias timeout (then none)."""
+    """The bias in force under the last command (the vehicle's bias hold; docs/reliability.md).
+
+    A command with a decay is held as sent for `VEHICLE_BIAS_HOLD_S` (1.25 s,
+    part of the interface: the flight software models it), then flown on along
+    its decay (the plan goes on if the flight software falls silent), and
+    dropped after `bias_flyout_max_s`; one without is held for
+    `bias_timeout_s`, then dropped.
+    """
     if cmd is None:
         return None
-    if (world.t_us - cmd.t_us) / _US > sc.run.bias_timeout_s:
+    age_s = (world.t_us - cmd.t_us) / _US
+    run = sc.run
+    if cmd.decays:
+        if age_s > run.bias_flyout_max_s:
+            return None
+        return cmd.vel_ne_mps if age_s <= VEHICLE_BIAS_HOLD_S else cmd.flown_out(age_s)
+    if age_s > run.bias_timeout_s:
         return None
     return cmd.vel_ne_mps
 

@@ -106,7 +106,10 @@ class RunParams:
     connect_timeout_s: float = param(60.0, unit="s", min=0.1, max=3600.0,
                                      doc="wall time to wait for the flight software's first heartbeat")
     bias_timeout_s: float = param(2.5, unit="s", min=0.0, max=60.0,
-                                  doc="a bias not refreshed for this long (vehicle time) is dropped")
+                                  doc="a bias without a decay not refreshed for this long (vehicle time) is dropped")
+    bias_flyout_max_s: float = param(60.0, unit="s", min=0.0, max=600.0,
+                                     doc="a decaying bias not refreshed for this long (vehicle time) is dropped, "
+                                         "wherever its decay stands")
     record_rate_hz: float = param(10.0, unit="Hz", min=0.1, max=1000.0,
                                   doc="trajectory samples per second in the run record")
 

@@ -69,9 +69,11 @@ from avgs_fsw.core.spot import (
 )
 from avgs_fsw.core.steering import (
     STANDARD_GRAVITY_MPS2,
+    VEHICLE_BIAS_HOLD_S,
     BiasPlan,
     SteeringLimits,
     bias_at,
+    decay_at,
     delta_v_cost_mps,
     plan_bias,
     remaining_displacement,
@@ -88,6 +90,7 @@ FootprintJudge = Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]]
 log = logging.getLogger(__name__)
 
 _US = 1_000_000
+_NO_STATE = "no vehicle state"
 _NEAR_NADIR_TAN = math.tan(math.radians(0.5))
 
 
@@ -338,6 +341,9 @@ class Commands:
     time_to_go_s: float | None = None
     ground_z_ned_m: float | None = None
     """Level of the ground the geometry assumed (NED z, down positive)."""
+    bias_decay_ne_mps2: tuple[float, float] | None = None
+    """The bias's rate of change under its plan (the plan's linear decay), sent with the bias: the vehicle
+    flies it on if the commands stop."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -500,13 +506,15 @@ class _Cycle:
     predicted: tuple[float, float] | None = None
     t_go: float | None = None
     ground_z: float | None = None
+    decay: tuple[float, float] | None = None
 
     def event(self, kind: str, text: str, **data: object) -> None:
         self.events.append(Event(self.now_us, kind, text, data))
 
     def commands(self) -> Commands:
         return Commands(self.bias, self.request, self.target, self.gimbal, self.foms, self.chosen,
-                        self.pip, self.predicted, self.t_go, self.ground_z)
+                        self.pip, self.predicted, self.t_go, self.ground_z,
+                        self.decay if self.bias is not None else None)
 
 
 def _to_mode(s: GuidanceState, mode: Mode, cyc: _Cycle, why: str) -> GuidanceState:
@@ -522,12 +530,20 @@ def _to_mode(s: GuidanceState, mode: Mode, cyc: _Cycle, why: str) -> GuidanceSta
 
 
 def _fallback(s: GuidanceState, cyc: _Cycle, reason: str, params: GuidanceParams) -> GuidanceState:
-    """Enter (or stay in) FALLBACK: drop the plan, zero bias or nothing, and say why once."""
+    """Enter (or stay in) FALLBACK: drop the plan, zero bias or nothing, and say why once.
+
+    With no vehicle state at all (the link lost) nothing is commanded and the
+    plan is kept: the vehicle, hearing nothing, flies it out (its bias hold),
+    and the guidance takes it up again with the first state back.
+    """
     if s.mode is not Mode.FALLBACK:
         s = replace(s, fallbacks=s.fallbacks + 1)
     s = _to_mode(s, Mode.FALLBACK, cyc, reason)
     if reason != s.fallback_reason:
         cyc.event("fallback", reason, reason=reason)
+    if reason == _NO_STATE:
+        cyc.target = None
+        return replace(s, fallback_reason=reason)
     zero = (0.0, 0.0) if params.steer and params.fallback_zero_bias else None
     cyc.bias = zero
     cyc.target = None
@@ -1178,6 +1194,7 @@ def _steer(s: GuidanceState, cyc: _Cycle, pred: ImpactPrediction, params: Guidan
     if not params.steer:
         return replace(s, plan=plan, plan_start_us=cyc.now_us)
     cyc.bias = plan.v0_ne_mps
+    cyc.decay = decay_at(plan, 0.0)
     cyc.target = s.site_ne_m
     return replace(s, plan=plan, plan_start_us=cyc.now_us, bias_cmd_ne_mps=plan.v0_ne_mps)
 
@@ -1480,6 +1497,7 @@ def _active(s: GuidanceState, cyc: _Cycle, inputs: GuidanceInputs, vehicle: Vehi
         cyc.predicted = (pred.impact_ne_m[0] + rem[0], pred.impact_ne_m[1] + rem[1])
         if params.steer:
             cyc.bias = bias_at(s.plan, t)
+            cyc.decay = decay_at(s.plan, t)
             cyc.target = s.site_ne_m
             return replace(s, bias_cmd_ne_mps=cyc.bias)
     return s
@@ -1553,11 +1571,33 @@ def _track_bias(s: GuidanceState, now_us: int, alt_m: float, params: GuidancePar
         return replace(s, bias_est_t_us=now_us if s.bias_est_t_us is None else s.bias_est_t_us)
     dt = (now_us - s.bias_est_t_us) / _US
     cmd = s.bias_cmd_ne_mps if params.steer else None
-    est = estimate_bias(s.bias_est_ne_mps, cmd, dt, alt_m, params)
-    a_b = ((est[0] - s.bias_est_ne_mps[0]) / dt, (est[1] - s.bias_est_ne_mps[1]) / dt)
-    mid = (0.5 * (est[0] + s.bias_est_ne_mps[0]), 0.5 * (est[1] + s.bias_est_ne_mps[1]))
-    spent = s.extra_dv_mps + dt * extra_thrust_accel_mps2(vel_ned_mps, mid, a_b, alt_m, params)
+    if cmd is not None and s.plan is not None and s.plan_start_us is not None and dt > VEHICLE_BIAS_HOLD_S:
+        # No command for longer than the vehicle's bias hold (a lost link): it held the last one, then
+        # flew the plan on along its decay. Followed in steps, the first the hold.
+        t_us, est, spent = s.bias_est_t_us, s.bias_est_ne_mps, s.extra_dv_mps
+        while t_us < now_us:
+            held = t_us == s.bias_est_t_us
+            t_next = min(now_us, t_us + int((VEHICLE_BIAS_HOLD_S if held else _FLOWN_STEP_S) * _US))
+            c = cmd if held else bias_at(s.plan, (0.5 * (t_us + t_next) - s.plan_start_us) / _US)
+            est, spent = _bias_step(est, spent, c, (t_next - t_us) / _US, alt_m, params, vel_ned_mps)
+            t_us = t_next
+        return replace(s, bias_est_ne_mps=est, bias_est_t_us=now_us, extra_dv_mps=spent)
+    est, spent = _bias_step(s.bias_est_ne_mps, s.extra_dv_mps, cmd, dt, alt_m, params, vel_ned_mps)
     return replace(s, bias_est_ne_mps=est, bias_est_t_us=now_us, extra_dv_mps=spent)
+
+
+_FLOWN_STEP_S = 0.25
+"""Step of following a plan the vehicle flies out on its own."""
+
+
+def _bias_step(est0: tuple[float, float], spent: float, cmd: tuple[float, float] | None, dt: float, alt_m: float,
+               params: GuidanceParams, vel_ned_mps: tuple[float, float, float] | None
+               ) -> tuple[tuple[float, float], float]:
+    """The applied-bias estimate and the steering's delta-v `dt` later under `cmd`."""
+    est = estimate_bias(est0, cmd, dt, alt_m, params)
+    a_b = ((est[0] - est0[0]) / dt, (est[1] - est0[1]) / dt)
+    mid = (0.5 * (est[0] + est0[0]), 0.5 * (est[1] + est0[1]))
+    return est, spent + dt * extra_thrust_accel_mps2(vel_ned_mps, mid, a_b, alt_m, params)
 
 
 def extra_propellant_kg(dv_mps: float, params: GuidanceParams) -> float:
@@ -1603,6 +1643,8 @@ def step(state: GuidanceState, inputs: GuidanceInputs,
         s = replace(s, last_state_t_us=vehicle.t_us)
         alt = altitude_m(vehicle)
         s = _track_bias(s, inputs.now_us, alt, params, vehicle.vel_ned_mps)
+        if s.mode is Mode.FALLBACK and s.fallback_reason == _NO_STATE and s.plan is not None:
+            s = _to_mode(s, Mode.TRACK, cyc, "vehicle state back: the plan it flew on is taken up")
         if vehicle.landed or (params.landed_alt_m is not None and alt <= params.landed_alt_m):
             s = _to_mode(s, Mode.LANDED, cyc, "touchdown")
             s = replace(s, outstanding=None, outstanding_t_us=None, plan=None, plan_start_us=None,
@@ -1621,7 +1663,7 @@ def step(state: GuidanceState, inputs: GuidanceInputs,
         s = replace(s, bias_cmd_ne_mps=zero)
         return s, cyc.commands(), tuple(cyc.events)
     if stale is not None or vehicle is None:
-        s = _fallback(s, cyc, stale or "no vehicle state", params)
+        s = _fallback(s, cyc, stale or _NO_STATE, params)
         return s, cyc.commands(), tuple(cyc.events)
     s = _active(s, cyc, inputs, vehicle, params)
     return s, cyc.commands(), tuple(cyc.events)

@@ -18,6 +18,10 @@ from avgs_fsw.params import param
 
 STANDARD_GRAVITY_MPS2 = 9.80665
 
+VEHICLE_BIAS_HOLD_S = 1.25
+"""The vehicle's bias hold (docs/icd-mavlink.md): a bias sent with its decay is held as sent this long,
+then flown on along the decay to zero. The guidance's model of a vehicle it cannot hear."""
+
 
 @dataclass(frozen=True, slots=True)
 class SteeringLimits:
@@ -87,6 +91,13 @@ def bias_at(plan: BiasPlan, t_since_plan_s: float) -> tuple[float, float]:
     tau = min(max(float(t_since_plan_s), 0.0), plan.duration_s)
     f = 1.0 - tau / plan.duration_s
     return (plan.v0_ne_mps[0] * f, plan.v0_ne_mps[1] * f)
+
+
+def decay_at(plan: BiasPlan, t_since_plan_s: float) -> tuple[float, float]:
+    """The bias's rate of change `t_since_plan_s` after the plan started: -v0 / T until T, then zero."""
+    if plan.duration_s <= 0.0 or t_since_plan_s >= plan.duration_s:
+        return (0.0, 0.0)
+    return (-plan.v0_ne_mps[0] / plan.duration_s, -plan.v0_ne_mps[1] / plan.duration_s)
 
 
 def remaining_displacement(plan: BiasPlan, t_since_plan_s: float) -> tuple[float, float]:

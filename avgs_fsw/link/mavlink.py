@@ -123,6 +123,9 @@ BIAS_VELOCITY_TYPE_MASK = (
     | mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 )
 """SET_POSITION_TARGET_LOCAL_NED type_mask of a bias velocity: only vx and vy are used (3559)."""
+BIAS_DECAY_TYPE_MASK = BIAS_VELOCITY_TYPE_MASK & ~(mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                                                   | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE)
+"""The type_mask of a bias with its decay: vx, vy and the feed-forward afx, afy (3367)."""
 
 GIMBAL_FLAGS_EARTH_YAW = (
     mavlink2.GIMBAL_MANAGER_FLAGS_ROLL_LOCK
@@ -1772,20 +1775,22 @@ class FswLink:
             raise TypeError(f"cannot send {type(message).__name__} over MAVLink")
 
     def send_bias_velocity(self, cmd: BiasVelocity) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED carrying the horizontal bias (vx, vy only)."""
+        """SET_POSITION_TARGET_LOCAL_NED carrying the horizontal bias (vx, vy), and its decay (afx, afy) if any."""
         vn, ve = cmd.vel_ne_mps
-        if not _finite(vn, ve):
-            raise ValueError(f"bias velocity must be finite, got {cmd.vel_ne_mps}")
+        an, ae = cmd.decay_ne_mps2
+        if not _finite(vn, ve, an, ae):
+            raise ValueError(f"bias velocity and decay must be finite, got {cmd.vel_ne_mps}, {cmd.decay_ne_mps2}")
+        decay = an != 0.0 or ae != 0.0
         self._sender.send(
             self._mav.set_position_target_local_ned_encode(
                 time_boot_ms(cmd.t_us),
                 self.params.system_id,
                 self.params.vehicle_component_id,
                 mavlink2.MAV_FRAME_LOCAL_NED,
-                BIAS_VELOCITY_TYPE_MASK,
+                BIAS_DECAY_TYPE_MASK if decay else BIAS_VELOCITY_TYPE_MASK,
                 0.0, 0.0, 0.0,
                 vn, ve, 0.0,
-                0.0, 0.0, 0.0,
+                an, ae, 0.0,
                 0.0, 0.0,
             )
         )

@@ -128,6 +128,28 @@ class BiasVelocity:
 
     t_us: int
     vel_ne_mps: tuple[float, float]
+    decay_ne_mps2: tuple[float, float] = (0.0, 0.0)
+    """The bias's rate of change under the plan it comes from (its linear decay; (0, 0): none).
+
+    Sent as the acceleration feed-forward; the vehicle flies it only once a
+    command is overdue, so that a lost link leaves the plan flown out to its end.
+    """
+
+    @property
+    def decays(self) -> bool:
+        """True if the rate brings the bias toward zero (the only rate the vehicle flies on its own)."""
+        return self.decay_ne_mps2[0] * self.vel_ne_mps[0] + self.decay_ne_mps2[1] * self.vel_ne_mps[1] < 0.0
+
+    def flown_out(self, age_s: float) -> tuple[float, float]:
+        """The bias `age_s` after this command along its decay, zero from where the decay reaches zero."""
+        if not self.decays:
+            return self.vel_ne_mps
+        (vn, ve), (an, ae) = self.vel_ne_mps, self.decay_ne_mps2
+        t_zero = -(vn * an + ve * ae) / (an * an + ae * ae)
+        if age_s >= t_zero:
+            return (0.0, 0.0)
+        t = max(age_s, 0.0)
+        return (vn + an * t, ve + ae * t)
 
 
 @dataclass(frozen=True, slots=True)

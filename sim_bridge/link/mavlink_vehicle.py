@@ -150,6 +150,7 @@ class VehicleLinkParams:
     fsw_component_id: int = param(196, min=1, max=255, doc="MAVLink component id of the flight software (196: MAV_COMP_ID_OBSTACLE_AVOIDANCE)")
     gcs_steering: bool = param(False, doc="take bias setpoints from the ground-station link too (off: only the flight software steers)")
     max_bias_mps: float = param(200.0, unit="m/s", min=0.0, max=2000.0, doc="a bias velocity faster than this is refused")
+    max_bias_decay_mps2: float = param(50.0, unit="m/s^2", min=0.0, max=1000.0, doc="a bias setpoint whose decay (afx, afy) is faster than this is refused")
     peer_timeout_s: float = param(10.0, unit="s", min=0.5, max=3600.0, doc="a udpin peer silent this long (local clock) gets nothing more until its next HEARTBEAT")
     max_peers: int = param(8, min=1, max=1024, doc="most udpin peers served at once on each link")
     gcs_param_set: bool = param(False, doc="honour PARAM_SET from an unsigned ground-station link (off: only a ground station signing with its key changes the vehicle's parameters)")
@@ -986,8 +987,14 @@ class VehicleLink:
         if not (math.isfinite(vx) and math.isfinite(vy)) or math.hypot(vx, vy) > self.params.max_bias_mps:
             self._refuse(link, "range", msg)
             return None
+        ax = ay = 0.0
+        if not msg.type_mask & (mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE):
+            ax, ay = float(msg.afx), float(msg.afy)  # the bias's decay (the acceleration feed-forward)
+            if not (math.isfinite(ax) and math.isfinite(ay)) or math.hypot(ax, ay) > self.params.max_bias_decay_mps2:
+                self._refuse(link, "range", msg)
+                return None
         _log_claimed_time("SET_POSITION_TARGET_LOCAL_NED", int(msg.time_boot_ms) * 1000, self._t_us)
-        bias = BiasVelocity(self._t_us, (vx, vy))
+        bias = BiasVelocity(self._t_us, (vx, vy), (ax, ay))
         self._commands = _replace(self._commands, bias_velocity=bias)
         return bias
 

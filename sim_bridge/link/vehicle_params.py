@@ -28,6 +28,7 @@ VEHICLE_PARAM_SPECS: tuple[ParamSpec, ...] = (
     spec("SIM_RADAR_MIN", "radar_min_m", R, in_flight=False),
     spec("SIM_RADAR_MAX", "radar_max_m", R, in_flight=False),
     spec("SIM_MAX_BIAS", "max_bias_mps", R, in_flight=False),
+    spec("SIM_MAX_BDECAY", "max_bias_decay_mps2", R, in_flight=False),
     spec("SIM_GCS_STEER", "gcs_steering", B, in_flight=False, read_only=True),
     spec("SIM_GCS_PARAM", "gcs_param_set", B, in_flight=False, read_only=True),
     spec("SIM_SYSID", "system_id", N, in_flight=False, read_only=True),

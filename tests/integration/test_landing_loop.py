@@ -462,19 +462,16 @@ def test_simulator_stops_mid_descent(how: str, landing_programs: Any, tmp_path: 
             assert e["commands"]["landing_target_ne_m"] is None, e
 
     if how == "killed":
-        biases = [(m.vx, m.vy) for m in sent if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-        # The socket is bound after the kill: the first bias heard (with its landing target) may still
-        # be the plan of a cycle that ran on good data just before; from the fallback on, only zeros.
-        assert biases and biases[-1] == (0.0, 0.0), biases
-        first_zero = biases.index((0.0, 0.0))
-        assert first_zero <= 1 and all(b == (0.0, 0.0) for b in biases[first_zero:]), biases
-        at = next(i for i, m in enumerate(sent) if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
-                  and (m.vx, m.vy) == (0.0, 0.0))
-        kinds = [m.get_type() for m in sent[at:]]
-        assert "LANDING_TARGET" not in kinds
         texts = [bytes(m.text).decode() if isinstance(m.text, bytes) else m.text
                  for m in sent if m.get_type() == "STATUSTEXT"]
         assert any("vehicle link lost" in t for t in texts), texts
+        # The socket is bound after the kill: the first bias heard (with its landing target) may still be
+        # the plan of a cycle that ran on good data just before. From the lost link on nothing steers: no
+        # bias (a vehicle that hears nothing flies its last plan out), no landing target.
+        lost_at = next(i for i, m in enumerate(sent) if m.get_type() == "STATUSTEXT"
+                       and "vehicle link lost" in (bytes(m.text).decode() if isinstance(m.text, bytes) else m.text))
+        kinds = [m.get_type() for m in sent[lost_at:]]
+        assert "SET_POSITION_TARGET_LOCAL_NED" not in kinds and "LANDING_TARGET" not in kinds, kinds
         assert "HEARTBEAT" in [m.get_type() for m in sent]
 
 

@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from avgs_fsw.core.vehicle import VehicleState
 from avgs_fsw.link.mavlink import (
+    BIAS_DECAY_TYPE_MASK,
     BIAS_VELOCITY_TYPE_MASK,
     INT32_MAX,
     MAX_VEHICLE_TIME_US,
@@ -647,6 +648,35 @@ def test_command_values_are_bounded(raw: socket.socket) -> None:
         assert (c.bias_velocity, c.gimbal, c.landing_target) == (None, None, None)
         assert sim.integrity()["fsw_link"]["refused"] == {"range": 5}
         assert sim.stats.rx_invalid == 5
+    finally:
+        sim.close()
+
+
+def test_a_bias_decay_is_bounded_and_only_a_decay_is_flown(raw: socket.socket) -> None:
+    """The acceleration feed-forward of a bias: finite, within the limit, else the setpoint is refused;
+    a rate that makes the bias grow is taken as no decay (the vehicle never speeds a bias up on its own)."""
+    sim = VehicleLink("udpin:127.0.0.1:0", None)
+    try:
+        sim.publish_state(_state(1_000_000), force=True)
+        m = _mav(1, 196)
+
+        def bias(vx: float, vy: float, ax: float, ay: float) -> bytes:
+            return m.set_position_target_local_ned_encode(1000, 1, 1, mavlink2.MAV_FRAME_LOCAL_NED,
+                                                          BIAS_DECAY_TYPE_MASK, 0, 0, 0, vx, vy, 0, ax, ay, 0,
+                                                          0, 0).pack(m)
+
+        _deliver_sim(sim, raw, [bias(3.0, 0.0, NAN, 0.0), bias(3.0, 0.0, 0.0, float("inf")),
+                                bias(3.0, 0.0, -1e9, 0.0), bias(3.0, 0.0, 0.0, 1e4)])
+        assert sim.commands.bias_velocity is None
+        assert sim.integrity()["fsw_link"]["refused"] == {"range": 4}
+        _deliver_sim(sim, raw, [bias(3.0, 4.0, 0.3, 0.4)])  # a bias told to grow: flown as a plain bias
+        b = sim.commands.bias_velocity
+        assert b is not None and b.vel_ne_mps == (3.0, 4.0) and not b.decays
+        assert b.flown_out(100.0) == (3.0, 4.0)
+        _deliver_sim(sim, raw, [bias(3.0, 4.0, -0.3, -0.4)])  # a decay: to zero in 10 s, then zero
+        b = sim.commands.bias_velocity
+        assert b is not None and b.decays
+        assert b.flown_out(5.0) == pytest.approx((1.5, 2.0)) and b.flown_out(60.0) == pytest.approx((0.0, 0.0))
     finally:
         sim.close()
 

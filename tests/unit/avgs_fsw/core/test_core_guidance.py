@@ -361,8 +361,43 @@ def test_recovery_after_fallback() -> None:
     scan = scan_for(req, 2, 1.05, smooth=(2, 2), pose=CameraPose((0.0, 0.0, -550.0), NADIR_NORTH_UP_Q))
     s, cmd, ev = run(s, 3.0, vehicle(3.0, 450.0), scan)
     assert s.mode is Mode.TRACK
-    assert [e.text for e in ev if e.kind == "state"] == ["fallback -> track: site chosen"]
+    assert [e.text for e in ev if e.kind == "state"] == ["fallback -> track: vehicle state back: the plan it flew "
+                                                         "on is taken up"]
     assert cmd.chosen_index == (2, 2) and is_steering(cmd)
+
+
+def test_a_lost_vehicle_is_sent_nothing_and_its_plan_is_kept() -> None:
+    """No state at all (the link lost): nothing commanded (a zero would stop the plan the vehicle flies out
+    if it arrived, and it cannot be known to arrive); the plan is kept for the model of the vehicle."""
+    s, cmd1 = tracking()
+    plan, start = s.plan, s.plan_start_us
+    assert plan is not None and cmd1.bias_decay_ne_mps2 is not None
+    assert cmd1.bias_decay_ne_mps2 == pytest.approx((-plan.v0_ne_mps[0] / plan.duration_s,
+                                                     -plan.v0_ne_mps[1] / plan.duration_s))
+    for t in (2.0, 3.0):
+        s, cmd, _ = run(s, t, None)
+        assert s.mode is Mode.FALLBACK and cmd.bias_vel_ne_mps is None and cmd.landing_target_ne_m is None
+        assert (s.plan, s.plan_start_us) == (plan, start)
+    # a stale state is another matter: the vehicle hears the flight software, so it is told zero
+    s2, cmd, _ = run(tracking()[0], 2.0, vehicle(0.5, 560.0))
+    assert s2.mode is Mode.FALLBACK and cmd.bias_vel_ne_mps == (0.0, 0.0) and s2.plan is None
+
+
+def test_the_bias_estimate_follows_the_plan_the_vehicle_flew_out_while_unheard() -> None:
+    from avgs_fsw.core.guidance import estimate_bias
+    from avgs_fsw.core.steering import VEHICLE_BIAS_HOLD_S, bias_at
+
+    s, cmd1 = tracking()
+    assert s.plan is not None and s.plan_start_us is not None and is_steering(cmd1)
+    gap = run(s, 2.0, None)[0]
+    back, _, _ = run(gap, 7.0, vehicle(7.0, 300.0))  # 6 s without a state
+    est = back.bias_est_ne_mps
+    # the vehicle's bias: the last command held, then the plan's decay; close to the plan at 7 s
+    on_plan = bias_at(s.plan, (7 * S - s.plan_start_us) / S)
+    frozen = estimate_bias(s.bias_est_ne_mps, cmd1.bias_vel_ne_mps, 6.0, 300.0, PARAMS)  # the old model
+    assert math.dist(est, on_plan) < 0.3 * math.hypot(*cmd1.bias_vel_ne_mps)
+    assert math.dist(est, on_plan) < 0.5 * math.dist(frozen, on_plan)
+    assert VEHICLE_BIAS_HOLD_S > 1.0  # a 1 s cycle never looks like a lost link
 
 
 def test_recovery_after_a_stale_spell_that_outlived_the_request() -> None:
