@@ -19,7 +19,9 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import re
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +34,7 @@ import numpy.typing as npt
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.cm import ScalarMappable
+from matplotlib.collections import LineCollection
 from matplotlib.colors import Colormap, Normalize
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -677,14 +680,19 @@ def _view_caption(v: View) -> tuple[str, str]:
     return f"{h_txt}   {d_txt}", f"scan {v.frame}{t_txt}{note}"
 
 
-def _draw_view(ax: Axes, v: View, x0: float, y0: float) -> None:
-    """Grid, chosen outline, arrow and title of one view whose tile starts at pixel (x0, y0)."""
+def _grid_segments(v: View, x0: float, y0: float) -> list[list[tuple[float, float]]]:
+    """The subframe grid lines of one view whose tile starts at pixel (x0, y0)."""
     rows, cols = v.grid
     sh, sw = VIEW_PX / rows, VIEW_PX / cols
-    for k in range(1, rows):
-        ax.plot([x0, x0 + VIEW_PX], [y0 + k * sh] * 2, color="w", lw=0.5, alpha=0.45)
-    for k in range(1, cols):
-        ax.plot([x0 + k * sw] * 2, [y0, y0 + VIEW_PX], color="w", lw=0.5, alpha=0.45)
+    return ([[(x0, y0 + k * sh), (x0 + VIEW_PX, y0 + k * sh)] for k in range(1, rows)]
+            + [[(x0 + k * sw, y0), (x0 + k * sw, y0 + VIEW_PX)] for k in range(1, cols)])
+
+
+def _draw_view(ax: Axes, v: View, x0: float, y0: float) -> None:
+    """Outline, chosen subframe, arrow and title of one view whose tile starts at pixel (x0, y0)
+    (its grid lines are drawn with every view's, `_grid_segments`)."""
+    rows, cols = v.grid
+    sh, sw = VIEW_PX / rows, VIEW_PX / cols
     ax.add_patch(Rectangle((x0, y0), VIEW_PX, VIEW_PX, fill=False, ec="k", lw=0.8))
     for r, c in v.refused:
         if 0 <= r < rows and 0 <= c < cols:
@@ -752,6 +760,9 @@ def plot_sensor_views(run: RunRecord, path: Path) -> Path | None:
                  zorder=-1)  # pixel for pixel, no resampling
     ax = fig.add_axes((0.0, 0.0, 1.0, 1.0), zorder=1)
     ax.patch.set_alpha(0.0)
+    # every view's grid lines as one artist (an artist per line cost a third of the picture)
+    ax.add_collection(LineCollection([s for v, (x0, y0) in zip(views, origins, strict=True)
+                                      for s in _grid_segments(v, x0, y0)], colors="w", linewidths=0.5, alpha=0.45))
     for v, (x0, y0) in zip(views, origins, strict=True):
         _draw_view(ax, v, x0, y0)
     ax.set_xlim(0, width)
@@ -1043,20 +1054,86 @@ PICTURES: tuple[tuple[str, Callable[[RunRecord, Path], Path | None]], ...] = (
 )
 
 
-def make_run_plots(run_dir: Path) -> list[Path]:
-    """Draw the pictures of a run into its directory; the paths drawn (never raises)."""
-    out: list[Path] = []
+def _draw_one(run: RunRecord, name: str, draw: Callable[[RunRecord, Path], Path | None]) -> Path | None:
+    """One picture, or None (not drawable, or failed: the log says why)."""
+    try:
+        return draw(run, run.run_dir / name)
+    except Exception as exc:  # noqa: BLE001 - one picture failing must not stop the others
+        log.warning("%s: not drawn (%s: %s)", name, type(exc).__name__, exc)
+        return None
+
+
+_DRAWN, _NOT_DRAWN = 0, 3
+"""A drawing child's exit status: the picture is there, or it is not (the child logged why)."""
+
+
+def _draw_forked(run: RunRecord, pictures: Sequence[tuple[str, Callable[[RunRecord, Path], Path | None]]]
+                 ) -> list[Path]:
+    """Each picture but the last in a forked child of this process, the last here, all at once.
+
+    The children start with matplotlib imported and warm (fork copies it), draw their one
+    picture and leave with `os._exit` (nothing of this process runs again in them).
+    """
+    sys.stdout.flush()  # nothing buffered here is written again by a child
+    sys.stderr.flush()
+    children: list[tuple[int, Path]] = []
+    here: list[tuple[str, Callable[[RunRecord, Path], Path | None]]] = []
+    for i, (name, draw) in enumerate(pictures):
+        pid = -1
+        if i < len(pictures) - 1:
+            try:
+                pid = os.fork()
+            except OSError as exc:  # no process to spare: drawn here
+                log.debug("pictures: fork failed (%s), drawing %s here", exc, name)
+        if pid == 0:  # the child
+            status = 1
+            try:
+                status = _DRAWN if _draw_one(run, name, draw) is not None else _NOT_DRAWN
+            finally:
+                sys.stderr.flush()
+                os._exit(status)
+        if pid > 0:
+            children.append((pid, run.run_dir / name))
+        else:
+            here.append((name, draw))
+    drawn = {name: p for name, draw in here if (p := _draw_one(run, name, draw)) is not None}
+    for pid, path in children:
+        _, status = os.waitpid(pid, 0)
+        if os.waitstatus_to_exitcode(status) == _DRAWN and path.exists():
+            drawn[path.name] = path
+    return [drawn[name] for name, _ in pictures if name in drawn]
+
+
+def warm() -> None:
+    """Get matplotlib ready before the pictures are wanted: import what they use, draw a small figure
+    with text to memory (fonts loaded, caches filled). A head start only: never raises."""
+    try:
+        import sim_bridge.scenario
+        import sim_bridge.surface.cache  # noqa: F401 - the site map's imports, done here
+
+        fig = _figure(2.0, 1.0)
+        ax = fig.add_subplot(1, 1, 1)
+        ax.plot([0.0, 1.0], [0.0, 1.0], label="warm")
+        ax.set_title("warm")
+        ax.legend()
+        fig.canvas.draw()
+    except Exception as exc:  # noqa: BLE001 - only a head start
+        log.debug("pictures: warming matplotlib failed (%s)", exc)
+
+
+def make_run_plots(run_dir: Path, *, parallel: bool = True) -> list[Path]:
+    """Draw the pictures of a run into its directory; the paths drawn (never raises).
+
+    `parallel`: the pictures are drawn at once in forked children of this process (where
+    there is fork), else one after the other here. No other thread of the caller may be in
+    the middle of an import then (a child would find its lock taken): `warm` on a thread is
+    joined first.
+    """
     try:
         run = load_run(Path(run_dir))
     except Exception as exc:  # noqa: BLE001 - pictures must never lose a run
         log.warning("pictures: cannot read %s (%s)", run_dir, exc)
-        return out
-    for name, draw in PICTURES:
-        try:
-            p = draw(run, run.run_dir / name)
-        except Exception as exc:  # noqa: BLE001 - one picture failing must not stop the others
-            log.warning("%s: not drawn (%s: %s)", name, type(exc).__name__, exc)
-            continue
-        if p is not None:
-            out.append(p)
-    return out
+        return []
+    if parallel and hasattr(os, "fork") and len(PICTURES) > 1:
+        return _draw_forked(run, PICTURES)
+    return [p for name, draw in PICTURES if (p := _draw_one(run, name, draw)) is not None]

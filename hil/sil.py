@@ -420,6 +420,7 @@ def run_sil(opts: SilOptions, progress: Callable[[str, bool], None] | None = Non
     sim_rc: int | None = None
     fsw_rc: int | None = None
     aborted = _AbortOnSignals()
+    warming = _Warming()
     try:
         with Supervisor() as sup:
             sim = sup.start("simulator", sim_argv, out / "sim.log")
@@ -435,7 +436,10 @@ def run_sil(opts: SilOptions, progress: Callable[[str, bool], None] | None = Non
                 on_start({"mavlink_port": mav_port, "zenoh_endpoint": endpoint, "run_dir": str(out)})
             offset = 0
             deadline = time.monotonic() + opts.timeout_s
+            warm_at = time.monotonic() + _WARM_AFTER_S
             while True:
+                if opts.plots and time.monotonic() >= warm_at:
+                    warming.start()  # the pictures' matplotlib, while the landing flies
                 done = sup.wait_any(0.1)
                 procs.service()
                 if done is not None and procs.expected_exit(done):
@@ -491,6 +495,7 @@ def run_sil(opts: SilOptions, progress: Callable[[str, bool], None] | None = Non
                  pid=os.getpid(), wall_time_s=wall)
     if opts.plots:  # also for a failed run: the pictures show what was recorded
         try:
+            warming.join()  # matplotlib imported and warm (never draw while it imports)
             from hil.plots import make_run_plots
 
             summary["pictures"] = [p.name for p in make_run_plots(out)]
@@ -500,6 +505,35 @@ def run_sil(opts: SilOptions, progress: Callable[[str, bool], None] | None = Non
     if failure is not None and aborted.signal is None:
         raise RunFailed(f"{failure} (run directory {out})")
     return summary
+
+
+_WARM_AFTER_S = 0.8
+"""Wall seconds after both programs are started (their start-up has the cores) before matplotlib is warmed."""
+
+
+class _Warming:
+    """`hil.plots.warm` on a thread of its own, started once (the pictures' import and fonts, 1-2 s of CPU)."""
+
+    def __init__(self) -> None:
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=_warm_plots, name="plots-warm", daemon=True)
+            self._thread.start()
+
+    def join(self) -> None:
+        if self._thread is not None:
+            self._thread.join()
+
+
+def _warm_plots() -> None:
+    try:
+        from hil.plots import warm
+
+        warm()
+    except Exception as exc:  # noqa: BLE001 - a head start only: the pictures import it again if need be
+        log.debug("pictures: warming failed (%s)", exc)
 
 
 CHECKPOINT_FILE = "fsw.checkpoint.json"

@@ -34,6 +34,7 @@ Requests are JSON lines on stdin, answers JSON lines on stdout
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 import math
@@ -105,12 +106,21 @@ def exposure_rng(seed: int, t_exposure_us: int) -> np.random.Generator:
 
 
 def unguided_offset_ne_m(scenario: Scenario, start: Start) -> tuple[float, float]:
-    """Where the unguided lander touches down relative to its start point (flat ground, no wind)."""
-    params = dataclasses.replace(scenario.lander, wind=dataclasses.replace(
-        scenario.lander.wind, steady_ne_mps=(0.0, 0.0), gust_sigma_mps=0.0, gust_sigma_vertical_mps=0.0))
+    """Where the unguided lander touches down relative to its start point (flat ground, no wind).
+
+    It depends on the lander, the start's altitude, speed and angles and the time limit only (not on
+    where the start is aimed): a process keeps the last few, so the modes of one seed fly it once.
+    """
+    return _unguided_offset(scenario.lander, dataclasses.replace(start, aim_ne_m=(0.0, 0.0)),
+                            float(scenario.run.max_sim_s))
+
+
+@functools.lru_cache(maxsize=64)
+def _unguided_offset(lander: Any, start: Start, max_sim_s: float) -> tuple[float, float]:
+    params = dataclasses.replace(lander, wind=dataclasses.replace(
+        lander.wind, steady_ne_mps=(0.0, 0.0), gust_sigma_mps=0.0, gust_sigma_vertical_mps=0.0))
     state = _start_state(params, start, (0.0, 0.0), 0.0)
-    lander = Lander(params, flat_ground(0.0), None, state=state)
-    end = lander.fly(None, cycle_s=1.0, max_time_s=scenario.run.max_sim_s)
+    end = Lander(params, flat_ground(0.0), None, state=state).fly(None, cycle_s=1.0, max_time_s=max_sim_s)
     if end.touchdown is None:
         raise SimError("the nominal descent did not reach the ground: check [initial] and [lander]")
     return (end.touchdown.pos_ned_m[0], end.touchdown.pos_ned_m[1])

@@ -13,6 +13,7 @@ aerospace pitch-up does). Pitch +90 deg looks forward, level, with image up = up
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -21,7 +22,6 @@ import numpy as np
 from avgs_fsw.core.rotation import (
     Quat,
     matrix_to_quat,
-    quat_from_axis_angle,
     quat_from_euler,
     quat_multiply,
     quat_normalize,
@@ -94,13 +94,31 @@ def step_gimbal(state: GimbalState, dt_s: float, command: GimbalCommand | None,
     return GimbalState(pitch, yaw, rate_p, rate_y)
 
 
+@functools.lru_cache(maxsize=16)
+def _mount_q(params: GimbalParams) -> Quat:
+    """The mount rotation (body -> gimbal base) of `params`."""
+    return quat_from_euler(math.radians(params.mount_roll_deg), math.radians(params.mount_pitch_deg),
+                           math.radians(params.mount_yaw_deg))
+
+
+def _about_y(angle_rad: float) -> Quat:
+    """`quat_from_axis_angle((0.0, 1.0, 0.0), angle_rad)` on plain floats (the axis is unit already)."""
+    s = math.sin(angle_rad / 2)
+    return quat_normalize((math.cos(angle_rad / 2), 0.0 * s, 1.0 * s, 0.0 * s))
+
+
+def _about_z(angle_rad: float) -> Quat:
+    """`quat_from_axis_angle((0.0, 0.0, 1.0), angle_rad)` on plain floats (the axis is unit already)."""
+    s = math.sin(angle_rad / 2)
+    return quat_normalize((math.cos(angle_rad / 2), 0.0 * s, 0.0 * s, 1.0 * s))
+
+
 def camera_in_body_q(state: GimbalState, params: GimbalParams) -> Quat:
     """Camera-to-body quaternion: mount, then gimbal yaw, then pitch, then the neutral axes."""
-    mount = quat_from_euler(math.radians(params.mount_roll_deg), math.radians(params.mount_pitch_deg),
-                            math.radians(params.mount_yaw_deg))
+    mount = _mount_q(params)
     pitch, yaw = (0.0, 0.0) if params.locked else (state.pitch_rad, state.yaw_rad)
-    q_yaw = quat_from_axis_angle((0.0, 0.0, 1.0), yaw)
-    q_pitch = quat_from_axis_angle((0.0, 1.0, 0.0), pitch)
+    q_yaw = _about_z(yaw)
+    q_pitch = _about_y(pitch)
     return quat_normalize(quat_multiply(quat_multiply(quat_multiply(mount, q_yaw), q_pitch), MOUNT_NEUTRAL_Q))
 
 

@@ -278,3 +278,37 @@ def test_plots_command_errors_name_the_directory(tmp_path: Path) -> None:
 
     assert main(["plots", str(tmp_path / "missing")]) == 2
     assert main(["plots", str(tmp_path)]) == 2
+
+
+def test_pictures_drawn_in_parallel_are_the_serial_ones_pixel_for_pixel(
+        full_run: tuple[Path, list[Path]], tmp_path: Path) -> None:
+    d, out = full_run  # drawn in forked children (the default)
+    parallel = {p.name: _image(p) for p in out}
+    serial = make_run_plots(d, parallel=False)
+    assert [p.name for p in serial] == [TRAJECTORY_PNG, SENSOR_VIEWS_PNG, SITE_PATH_PNG]
+    for p in serial:
+        assert np.array_equal(_image(p), parallel[p.name]), p.name
+
+
+def test_a_drawing_child_that_fails_or_dies_costs_its_picture_only(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+    import signal
+
+    import hil.plots as plots
+
+    def raises(run: Any, path: Path) -> Path:
+        raise RuntimeError("boom")
+
+    def dies(run: Any, path: Path) -> Path:
+        path.write_bytes(b"half a picture")
+        os.kill(os.getpid(), signal.SIGKILL)  # in the child it draws in
+        raise AssertionError("not reached")
+
+    d = _write_run(tmp_path / "run", n_cycles=10)
+    pictures = dict(plots.PICTURES)
+    monkeypatch.setattr(plots, "PICTURES", (("raises.png", raises), ("dies.png", dies),
+                                            (SENSOR_VIEWS_PNG, pictures[SENSOR_VIEWS_PNG])))
+    assert [p.name for p in make_run_plots(d)] == [SENSOR_VIEWS_PNG]
+    # the first two ran in children (a SIGKILL here would have ended the test run), the last here
+    assert (d / SENSOR_VIEWS_PNG).is_file() and not (d / "raises.png").exists()
