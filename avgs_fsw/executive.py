@@ -108,7 +108,7 @@ class ExecutiveParams:
 
 VEHICLE_GONE = 4
 """Exit status of the flight software that gave up waiting for its vehicle (`vehicle_timeout_s`)."""
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
 
 
 class SiteDesignator(Protocol):

@@ -305,40 +305,6 @@ def relief_score(heights_m: npt.ArrayLike, spots: SpotMap, footprint_samples: in
     return out
 
 
-def level_penalty(level: npt.ArrayLike) -> npt.NDArray[np.float64]:
-    """How far each window's mean level lies from the median window's, as a fraction of it.
-
-    On ground of one albedo under a low sun the brightness of a patch follows its
-    tilt: a slope facing the sun is brighter, one facing away darker, and a
-    patch in a shadow darker still, while a flat patch looks like most of the
-    scan. The texture score does not see a smooth slope; this does.
-    """
-    lv = np.asarray(level, dtype=np.float64)
-    med = float(np.median(lv))
-    if not math.isfinite(med) or med <= 0.0:
-        return np.zeros_like(lv)
-    out: npt.NDArray[np.float64] = np.abs(lv - med) / med
-    return out
-
-
-def neighbourhood_max(score: npt.ArrayLike, reach: int) -> npt.NDArray[np.float64]:
-    """Each window's score replaced by the worst within `reach` strides of it (0: unchanged).
-
-    A spot whose neighbours are smooth too survives a landing a metre off it: the
-    navigation error and the steering's miss are of that order.
-    """
-    sc = np.asarray(score, dtype=np.float64)
-    if reach <= 0:
-        return sc.copy()
-    padded = np.pad(sc, reach, mode="edge")
-    out = np.full_like(sc, -np.inf)
-    n, m = sc.shape
-    for di in range(2 * reach + 1):
-        for dj in range(2 * reach + 1):
-            out = np.maximum(out, padded[di:di + n, dj:dj + m])
-    return out
-
-
 def window_samples_for(footprint_m: float, scan_width_m: float, samples_across: int) -> int:
     """How many samples a footprint `footprint_m` wide spans on a scan `scan_width_m` across."""
     if not (math.isfinite(footprint_m) and footprint_m > 0.0 and math.isfinite(scan_width_m)

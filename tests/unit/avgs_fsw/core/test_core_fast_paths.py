@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from avgs_fsw.core import guidance, labrating, spot
+from avgs_fsw.core import labrating, planning, spot
 from avgs_fsw.core.contour import DescentContour
 from avgs_fsw.core.guidance import GuidanceParams, achieved_displacements
 from avgs_fsw.core.impact import predict_impact, throttle_law
@@ -80,7 +80,7 @@ def test_nanmedian_is_numpys() -> None:
         v = rng.normal(size=n)
         v[rng.random(n) < 0.3] = np.nan
         want = float(np.nanmedian(v)) if not np.isnan(v).all() else math.nan
-        assert _bits(guidance._nanmedian(v)) == _bits(want)
+        assert _bits(planning._nanmedian(v)) == _bits(want)
 
 
 def test_work_arrays_are_kept_per_name_shape_dtype_and_thread() -> None:

@@ -518,6 +518,19 @@ def test_params_are_checked() -> None:
     assert p.rule == "min" and p.steering.max_bias_speed_mps == 5.0 and p.steer is False
 
 
+#: Settings that were measured to give nothing, off by default, and removed (docs/validation-history.md).
+REMOVED = ("survey_search_scans", "spot_window_fraction", "spot_level_weight", "spot_neighbourhood",
+           "shadow_threshold", "shadow_min_area_m2", "shadow_texture_weight", "relief_footprint_m")
+
+
+@pytest.mark.parametrize("key", REMOVED)
+def test_a_removed_setting_is_refused_by_name(key: str) -> None:
+    with pytest.raises(ParamError, match=f"guidance.{key}: unknown parameter"):
+        from_mapping(GuidanceParams, {key: 1}, where="guidance")
+    with pytest.raises(ParamError, match=f"{key}: unknown parameter"):
+        with_overrides(PARAMS, [f"{key}=1"])
+
+
 def test_step_is_deterministic() -> None:
     a = tracking()
     b = tracking()

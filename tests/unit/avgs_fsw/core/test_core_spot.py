@@ -13,7 +13,6 @@ from avgs_fsw.core.rotation import NADIR_NORTH_UP_Q
 from avgs_fsw.core.scan import Scan, ScanRequest
 from avgs_fsw.core.spot import (
     best_spot,
-    level_penalty,
     mosaic,
     relief_heights,
     relief_score,
@@ -78,18 +77,6 @@ def test_a_mask_and_hysteresis_are_obeyed() -> None:
     assert best_spot(sm.score, np.ones_like(allowed), current_score=float(sm.score[best]) * 2.0,
                      margin=0.1) == best
     assert best_spot(sm.score, np.zeros_like(allowed)) is None
-
-
-def test_the_level_penalty_sees_a_smooth_bright_slope() -> None:
-    sub = rough_scan((30, 30), 12, bright=(85, 85))
-    sm = spot_map(sub, request(), window_samples=12)
-    pick_tex = best_spot(sm.score, np.ones_like(sm.score, dtype=bool))
-    score = sm.score + 1.0 * level_penalty(sm.level)
-    pick = best_spot(score, np.ones_like(score, dtype=bool))
-    assert pick is not None and pick_tex is not None
-    u, v = sm.center_tan[pick]
-    assert u < 0 and v < 0  # the flat smooth disc (upper left), not the bright one
-    assert level_penalty(np.array([1.0, 1.0, 1.0, 1.3]))[3] == pytest.approx(0.3)
 
 
 def test_bad_inputs_are_named() -> None:
@@ -161,55 +148,6 @@ def test_below_the_hold_altitude_the_spot_stage_keeps_the_site(hold_alt_m: float
         assert s.site_ne_m != first
 
 
-@pytest.mark.parametrize("fraction", [0.0, 0.2])
-def test_spot_windows_can_be_a_fraction_of_the_scan_wide(fraction: float) -> None:
-    # a flat speck 5 samples across at (20, 100) and a wide, nearly flat disc at (80, 30)
-    rng = np.random.default_rng(7)
-    img = 0.5 + 0.2 * (rng.random((120, 120)) - 0.5)
-    yy, xx = np.mgrid[0:120, 0:120]
-    disc = (yy - 80) ** 2 + (xx - 30) ** 2 <= 15 ** 2
-    img[disc] = 0.5 + 0.03 * (rng.random(int(disc.sum())) - 0.5)
-    img[18:23, 98:103] = 0.5
-    sub = mosaic_to_subframes(img.astype(np.float32), (3, 3), (40, 40))
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
-                            scan_placement="centre", spot_alt_m=100.0, spot_window_m=0.5,
-                            spot_window_fraction=fraction, samples=(40, 40), activation_alt_m=1000.0)
-    pose = CameraPose((0.0, 0.0, -60.0), NADIR_NORTH_UP_Q)
-    s, cmd, _ = step(initial_state(), GuidanceInputs(0, _vehicle(0.0, 60.0), None), params)
-    assert cmd.scan_request is not None
-    first = Scan(cmd.scan_request, 1, int(0.05 * S), rough_scan(None, 0, seed=1), pose.pos_ned_m, pose.q_wxyz)
-    s, cmd, _ = step(s, GuidanceInputs(S, _vehicle(1.0, 60.0), first), params)
-    req = cmd.scan_request
-    assert req is not None and s.site_ne_m is not None
-    s, _, _ = step(s, GuidanceInputs(2 * S, _vehicle(2.0, 59.0), Scan(req, 2, int(1.05 * S), sub, pose.pos_ned_m,
-                                                                      pose.q_wxyz)), params)
-    h = req.half_width_tan
-
-    def ground(row: float, col: float) -> tuple[float, float]:
-        g = ray_to_ground(pose, req.center_tan[0] - h + 2 * h * col / 120, req.center_tan[1] - h + 2 * h * row / 120, 0.0)
-        assert g is not None
-        return g
-
-    assert s.site_ne_m is not None
-    speck, wide = ground(20.5, 100.5), ground(80.5, 30.5)
-    if fraction > 0.0:  # windows of 24 samples: the speck is lost in the rough ground around it
-        assert math.dist(s.site_ne_m, wide) < math.dist(s.site_ne_m, speck)
-        assert math.dist(s.site_ne_m, wide) < 2 * h * 60.0 * 8 / 120
-    else:  # windows of a sample or two: the flat speck wins
-        assert math.dist(s.site_ne_m, speck) < 2 * h * 60.0 * 4 / 120
-
-
-def test_neighbourhood_max_takes_the_worst_around() -> None:
-    from avgs_fsw.core.spot import neighbourhood_max
-
-    sc = np.zeros((5, 5))
-    sc[0, 0] = 3.0
-    out = neighbourhood_max(sc, 1)
-    assert out[1, 1] == 3.0 and out[0, 1] == 3.0 and out[2, 2] == 0.0
-    assert np.array_equal(neighbourhood_max(sc, 0), sc)
-    assert neighbourhood_max(sc, 2)[2, 2] == 3.0
-
-
 class FirstDecision:
     """The first decision over one 3 x 3 scan of 40 x 40 samples, from 600 m straight down."""
 
@@ -267,55 +205,6 @@ def test_the_survey_can_refuse_a_smooth_window_much_brighter_than_the_rest(max_l
         assert d.to_disc_m > 10 * d.sample_m  # not in the disc's bright core (a window over its edge may do)
     else:
         assert d.to_disc_m < 6 * d.sample_m
-
-
-@pytest.mark.parametrize("found", [True, False])
-def test_with_no_distinct_area_in_view_the_search_looks_around_it(found: bool) -> None:
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
-                            scan_placement="centre", samples=(40, 40), activation_alt_m=1000.0,
-                            survey_window_fraction=0.15, survey_distinct_ratio=0.76, survey_search_scans=2)
-    pose = CameraPose((0.0, 0.0, -600.0), NADIR_NORTH_UP_Q)
-
-    def ground_centre(req: ScanRequest) -> tuple[float, float]:
-        g = ray_to_ground(pose, req.center_tan[0], req.center_tan[1], 0.0)
-        assert g is not None
-        return g
-
-    s, cmd, _ = step(initial_state(), GuidanceInputs(0, _vehicle(0.0, 600.0), None), params)
-    first = cmd.scan_request
-    assert first is not None
-    width_m = 2 * first.half_width_tan * 600.0
-    s, cmd, ev = step(s, GuidanceInputs(S, _vehicle(1.0, 600.0), Scan(first, 1, int(0.05 * S), rough_scan(None, 0, seed=1),
-                                                                       pose.pos_ned_m, pose.q_wxyz)), params)
-    # rough everywhere: a subframe centre is the site, as without the search, and the next scan looks one
-    # width ahead (north: the vehicle does not move across the ground)
-    first_site = s.site_ne_m
-    assert first_site is not None and s.mode is Mode.TRACK
-    assert any(e.kind == "search" for e in ev)
-    ahead = cmd.scan_request
-    assert ahead is not None and math.dist(ground_centre(ahead), (width_m, 0.0)) < 1.0
-    sub = rough_scan((40, 40), 14, seed=3) if found else rough_scan(None, 0, seed=2)
-    s, cmd, _ = step(s, GuidanceInputs(2 * S, _vehicle(2.0, 600.0), Scan(ahead, 2, int(1.05 * S), sub, pose.pos_ned_m,
-                                                                         pose.q_wxyz)), params)
-    assert cmd.scan_request is not None
-    if found:  # the smooth area in the field ahead is the site now, and the next scan is on it
-        h = ahead.half_width_tan
-        disc = ray_to_ground(pose, ahead.center_tan[0] - h + 2 * h * 40.5 / 120,
-                             ahead.center_tan[1] - h + 2 * h * 40.5 / 120, 0.0)
-        assert s.site_ne_m is not None and disc is not None
-        assert math.dist(s.site_ne_m, disc) < 6 * width_m / 120
-        assert math.dist(ground_centre(cmd.scan_request), s.site_ne_m) < 1.0
-        return
-    # not there either: the site is kept, the second field is to the side, and then the scans are on the site
-    assert s.site_ne_m == first_site
-    side = cmd.scan_request
-    assert abs(ground_centre(side)[0]) < 1.0 and abs(abs(ground_centre(side)[1]) - width_m) < 1.0
-    s, cmd, _ = step(s, GuidanceInputs(3 * S, _vehicle(3.0, 600.0), Scan(side, 3, int(2.05 * S),
-                                                                         rough_scan(None, 0, seed=4),
-                                                                         pose.pos_ned_m, pose.q_wxyz)), params)
-    assert s.site_ne_m == first_site and cmd.scan_request is not None
-    assert math.dist(ground_centre(cmd.scan_request), first_site) < 1.0
-    assert s.search_step == params.survey_search_scans + 1
 
 
 def test_the_first_scan_can_be_wider_and_the_scans_after_the_first_site_are_not() -> None:
@@ -379,8 +268,8 @@ def test_shadow_score_picks_the_window_far_from_every_large_shadow() -> None:
 def test_the_spot_choice_keeps_to_the_site_bound(bounded: bool) -> None:
     from dataclasses import replace
 
-    from avgs_fsw.core.guidance import _spot_choice
     from avgs_fsw.core.impact import ImpactPrediction
+    from avgs_fsw.core.site import _spot_choice
 
     params = GuidanceParams(fom="gradient", rule="min", spot_alt_m=100.0, spot_window_m=2.0, samples=(40, 40),
                             site_bound="first-scan" if bounded else "none")
@@ -486,8 +375,8 @@ def test_relief_inputs_and_the_missing_sun_are_named() -> None:
 
 @pytest.mark.parametrize(("yaw_deg", "sun_az"), [(0.0, 270.0), (90.0, 270.0), (30.0, 300.0)])
 def test_the_sun_is_put_in_the_mosaic_through_the_cameras_pose(yaw_deg: float, sun_az: float) -> None:
-    from avgs_fsw.core.guidance import _sun_in_mosaic
     from avgs_fsw.core.rotation import quat_from_axis_angle, quat_multiply
+    from avgs_fsw.core.site import _sun_in_mosaic
 
     yaw = quat_from_axis_angle((0.0, 0.0, 1.0), math.radians(yaw_deg))
     pose = CameraPose((0.0, 0.0, -80.0), quat_multiply(yaw, NADIR_NORTH_UP_Q))
@@ -505,8 +394,8 @@ def test_the_sun_is_put_in_the_mosaic_through_the_cameras_pose(yaw_deg: float, s
 def test_a_judge_of_the_ground_replaces_the_image_in_the_spot_choice() -> None:
     from dataclasses import replace
 
-    from avgs_fsw.core.guidance import _spot_choice
     from avgs_fsw.core.impact import ImpactPrediction
+    from avgs_fsw.core.site import _spot_choice
 
     params = GuidanceParams(fom="gradient", rule="min", spot_alt_m=100.0, spot_window_m=2.0, samples=(40, 40))
     pose = CameraPose((0.0, 0.0, -60.0), NADIR_NORTH_UP_Q)

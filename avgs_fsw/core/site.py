@@ -1,0 +1,356 @@
+"""The guidance's site choice: score a scan's subframes, choose (with hysteresis), map to the ground.
+
+`_decide` takes a scan that passed its checks: the figure of merit of each
+subframe (two scales with `low_alt_m`), the rule (`avgs_fsw.core.choice`)
+among the subframes the vehicle can reach, inside the site bound and near the
+current site; the survey of the first view and, below `spot_alt_m`, the
+footprint-scale window of the whole scan (`avgs_fsw.core.spot`); the
+propellant budget; then the bias plan and the next scan.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import numpy.typing as npt
+
+from avgs_fsw.core.choice import choose
+from avgs_fsw.core.contrast import digital_foms
+from avgs_fsw.core.geometry import (
+    CameraPose,
+    footprint_centers,
+    footprints,
+    ground_to_tan,
+    rays_to_ground,
+)
+from avgs_fsw.core.guidance_types import (
+    FootprintJudge,
+    GuidanceParams,
+    GuidanceState,
+    Mode,
+    _Cycle,
+    altitude_m,
+)
+from avgs_fsw.core.impact import ImpactPrediction
+from avgs_fsw.core.labrating import lab_ratings
+from avgs_fsw.core.planning import (
+    _column_pitch_m,
+    _drift,
+    _nanmedian,
+    _over_budget,
+    _steer,
+    extra_propellant_kg,
+    reach_mask,
+    reachable,
+)
+from avgs_fsw.core.scan import Scan, ScanRequest
+from avgs_fsw.core.scanning import _exposure_pose, _off_axis_ok, _place_request
+from avgs_fsw.core.spot import (
+    best_spot,
+    relative_texture,
+    relief_heights,
+    relief_score,
+    shadow_clearance,
+    shadow_score,
+    spot_map,
+    window_samples_for,
+)
+from avgs_fsw.core.texture import gradient_contrast
+from avgs_fsw.core.vehicle import VehicleState
+from avgs_fsw.core.workspace import work_f64
+from avgs_fsw.errors import InputError
+
+RELIEF_FOOTPRINT_M = 2.85
+"""With `spot_score = relief`: the width over which the highest ground counts (the lander's footprint)."""
+
+
+def _low(params: GuidanceParams, alt_m: float) -> bool:
+    """True below the altitude where the low-altitude figure of merit and rule take over."""
+    return params.low_alt_m > 0.0 and alt_m <= params.low_alt_m
+
+
+def _score(scan: Scan, params: GuidanceParams, alt_m: float | None = None) -> npt.NDArray[np.float64]:
+    raw = np.asarray(scan.subframes)
+    if raw.dtype == np.float64 or not raw.flags.c_contiguous:
+        values = np.asarray(raw, dtype=np.float64)
+    else:  # the float64 copy in a work array (a fresh one costs more than the scoring)
+        values = work_f64("guidance.samples", raw.shape)
+        np.copyto(values, raw, casting="unsafe")
+    kind = params.fom
+    if alt_m is not None and _low(params, alt_m) and params.fom_low != "same":
+        kind = params.fom_low
+    if kind == "lab":
+        fom = lab_ratings(values, params.lab)
+    elif kind == "gradient":
+        fom = gradient_contrast(values)
+    else:
+        fom = digital_foms(values, normalized=params.normalized_fom)
+    if np.any(np.isnan(fom)) or not np.any(np.isfinite(fom)):
+        raise InputError("no subframe could be scored")
+    return np.asarray(fom, dtype=np.float64)
+
+
+def _divert_factor(points: npt.NDArray[np.float64], s: GuidanceState, pred: ImpactPrediction, pitch_m: float,
+                   params: GuidanceParams) -> npt.NDArray[np.float64]:
+    """1 + divert_weight x (distance from the drift point in subframe pitches), for points (..., 2)."""
+    _, base = _drift(s, pred, params)
+    d = np.hypot(points[..., 0] - base[0], points[..., 1] - base[1])
+    out: npt.NDArray[np.float64] = 1.0 + params.divert_weight * np.nan_to_num(d, nan=0.0) / max(pitch_m, 1e-6)
+    return out
+
+
+def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float, pred: ImpactPrediction,
+                 params: GuidanceParams, window_fraction: float = 0.0, distinct_ratio: float = 0.0,
+                 max_level: float = 0.0, judge: FootprintJudge | None = None,
+                 ) -> tuple[tuple[float, float], tuple[int, int], float] | None:
+    """The best-scoring reachable window of the scan: (ground point, subframe holding it, score).
+
+    The window is `spot_window_m` wide, or `window_fraction` of the scan's
+    width if that is more (the survey's). With `distinct_ratio`, the best window counts only if
+    its score is at most that fraction of the median window's; with `max_level`, no
+    window brighter than that many times the median window's counts. With `judge`, the
+    windows are scored by the true clearance at their ground points instead of by the
+    image. None: no window can be placed or reached, none is distinct enough, or none
+    beats the current site by the hysteresis margin (the site is then kept).
+    """
+    req = scan.request
+    h = req.half_width_tan
+    cu, cv = req.center_tan
+    edges = rays_to_ground(pose, np.array([[cu - h, cv], [cu + h, cv]]), ground_z)
+    if not np.all(np.isfinite(edges)):
+        return None
+    width_m = float(np.hypot(*(edges[1] - edges[0])))
+    across = req.grid[1] * req.samples[1]
+    window_m = max(params.spot_window_m, window_fraction * width_m)
+    win = window_samples_for(window_m, width_m, across)
+    if win >= min(req.grid[0] * req.samples[0], across):
+        return None
+    sm = spot_map(scan.subframes, req, win)
+    sample_m = width_m / across
+    ground = rays_to_ground(pose, sm.center_tan, ground_z)
+    if judge is not None:
+        # the ground's truth in place of the image: 1 - clearance / 3 m, then the texture orders the clear ones
+        clear = np.minimum(np.nan_to_num(np.asarray(judge(ground), dtype=np.float64), nan=0.0), 3.0)
+        score = 1.0 - clear / 3.0 + 0.01 * relative_texture(sm)
+    else:
+        score = sm.score
+        if params.spot_score == "shadow":
+            clearance = shadow_clearance(scan.subframes, sample_m)
+            score = shadow_score(clearance, sm, params.shadow_cap_m)
+        elif params.spot_score == "relief":
+            toward_sun = _sun_in_mosaic(pose, req, ground_z, params)
+            if toward_sun is None:
+                return None
+            heights = relief_heights(scan.subframes, sample_m, toward_sun, params.sun_elevation_deg,
+                                     params.relief_level_m, params.relief_highpass_m)
+            score = relief_score(heights, sm, max(1, int(round(RELIEF_FOOTPRINT_M / sample_m))))
+    if params.divert_weight > 0.0:
+        score = np.asarray(score * _divert_factor(ground, s, pred, width_m / req.grid[1], params))
+    allowed = np.isfinite(ground[..., 0])
+    if params.reachability:
+        allowed &= reach_mask(s, ground, pred, params, tolerance_m=0.25 * window_m)
+    inside = _inside_bound(ground, s, params)
+    if inside is not None and inside.any():
+        allowed &= inside
+    if max_level > 0.0:
+        level = np.asarray(sm.level, dtype=np.float64)
+        allowed &= level <= max_level * float(np.median(level))
+    current: float | None = None
+    if s.site_ne_m is not None:
+        d = np.hypot(ground[..., 0] - s.site_ne_m[0], ground[..., 1] - s.site_ne_m[1])
+        d = np.nan_to_num(d, nan=np.inf)
+        k = np.unravel_index(int(np.argmin(d)), d.shape)
+        still = not params.reachability or bool(allowed[k])
+        if float(d[k]) <= 0.5 * window_m and still:
+            current = float(score[k])
+    pick = best_spot(score, allowed, current, params.hysteresis_margin)
+    if pick is None:
+        return None
+    if distinct_ratio > 0.0:
+        finite = np.asarray(score)[np.isfinite(score)]
+        if finite.size == 0 or not float(score[pick]) <= distinct_ratio * float(np.median(finite)):
+            return None
+    uv = sm.center_tan[pick]
+    rows, cols = req.grid
+    col = int(min(max((uv[0] - (cu - h)) / (2 * h) * cols, 0), cols - 1))
+    row = int(min(max((uv[1] - (cv - h)) / (2 * h) * rows, 0), rows - 1))
+    return (float(ground[pick][0]), float(ground[pick][1])), (row, col), float(score[pick])
+
+
+def _sun_in_mosaic(pose: CameraPose, request: ScanRequest, ground_z: float,
+                   params: GuidanceParams) -> tuple[float, float] | None:
+    """The direction toward the sun on the ground, in the scan mosaic (x along the elements, y down the lines).
+
+    From the ground points of the mosaic's centre and of a step along each of its
+    axes: the 2 x 2 map from mosaic to ground, inverted. None if a ray misses the ground.
+    """
+    cu, cv = request.center_tan
+    step = 0.01 * request.half_width_tan
+    g = rays_to_ground(pose, np.array([[cu, cv], [cu + step, cv], [cu, cv + step]]), ground_z)
+    if not np.all(np.isfinite(g)):
+        return None
+    jac = np.column_stack([g[1] - g[0], g[2] - g[0]])  # (north, east) per unit step along x and y
+    az = math.radians(params.sun_azimuth_deg)
+    try:
+        xy = np.linalg.solve(jac, np.array([math.cos(az), math.sin(az)]))
+    except np.linalg.LinAlgError:
+        return None
+    return float(xy[0]), float(xy[1])
+
+
+def _scan_bounds(pose: CameraPose, request: ScanRequest, ground_z: float) -> tuple[float, float, float, float] | None:
+    """The north/east box of the ground a scan covers, or None if a corner ray misses the ground."""
+    corners = footprints(pose, request, ground_z).reshape(-1, 2)
+    if not np.all(np.isfinite(corners)):
+        return None
+    return (float(corners[:, 0].min()), float(corners[:, 0].max()),
+            float(corners[:, 1].min()), float(corners[:, 1].max()))
+
+
+def _near_site(centres: npt.NDArray[np.float64], s: GuidanceState,
+               params: GuidanceParams) -> npt.NDArray[np.bool_] | None:
+    """Which subframe sites lie within `site_step_max` pitches of the current site (None: no limit)."""
+    if params.site_step_max <= 0.0 or s.site_ne_m is None:
+        return None
+    rows, cols = centres.shape[:2]
+    steps = []
+    if cols > 1:
+        steps.append(np.hypot(*np.diff(centres, axis=1).reshape(-1, 2).T))
+    if rows > 1:
+        steps.append(np.hypot(*np.diff(centres, axis=0).reshape(-1, 2).T))
+    pitch = _nanmedian(np.concatenate(steps)) if steps else math.nan
+    if not math.isfinite(pitch):
+        return None
+    d = np.hypot(centres[..., 0] - s.site_ne_m[0], centres[..., 1] - s.site_ne_m[1])
+    near: npt.NDArray[np.bool_] = np.nan_to_num(d, nan=np.inf) <= params.site_step_max * pitch * (1 + 1e-9)
+    return near
+
+
+def _inside_bound(centres: npt.NDArray[np.float64], s: GuidanceState,
+                  params: GuidanceParams) -> npt.NDArray[np.bool_] | None:
+    """Which subframe sites lie inside the site bound, or None when there is no bound."""
+    if params.site_bound == "none" or s.site_bound_ne_m is None:
+        return None
+    n0, n1, e0, e1 = s.site_bound_ne_m
+    n = centres[..., 0]
+    e = centres[..., 1]
+    inside: npt.NDArray[np.bool_] = (n >= n0) & (n <= n1) & (e >= e0) & (e <= e1)  # NaN: outside
+    return inside
+
+
+def _best_inside(fom: npt.NDArray[np.float64], inside: npt.NDArray[np.bool_], current: tuple[int, int] | None,
+                 centres: npt.NDArray[np.float64], pred: ImpactPrediction) -> tuple[int, int]:
+    """The lowest-scoring subframe inside the bound; none inside: the current site, else the one nearest the PIP."""
+    if np.any(inside):
+        return choose(np.where(inside, fom, np.inf), "min")
+    if current is not None:
+        return current
+    d = np.hypot(centres[..., 0] - pred.impact_ne_m[0], centres[..., 1] - pred.impact_ne_m[1])
+    return choose(np.nan_to_num(d, nan=np.inf), "min")
+
+
+def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, pose_now: CameraPose,
+            ground_z: float, pred: ImpactPrediction, params: GuidanceParams,
+            judge: FootprintJudge | None = None) -> tuple[GuidanceState, Mode, str]:
+    """Use a scan that passed its checks: score, choose, map, plan, and place the next scan.
+
+    Returns the state, the mode to go to (TRACK with a site, else ACQUIRE) and why.
+    """
+    fom = _score(scan, params, altitude_m(vehicle))
+    pose_exp = _exposure_pose(scan, s)
+    centres = footprint_centers(pose_exp, scan.request, ground_z)
+    current = s.outstanding_site_index if s.site_ne_m is not None else None
+    choice_fom = fom
+    if params.reachability and s.site_ne_m is not None:
+        reach = reachable(s, centres, pred, params)
+        if reach.any():
+            # unreachable subframes cannot win: worse than any reachable one, in order of their scores
+            worst = float(np.nanmax(np.where(np.isfinite(fom), fom, np.nan))) if np.isfinite(fom).any() else 1.0
+            choice_fom = np.where(reach, fom, 2.0 * abs(worst) + 1.0 + fom)
+            choice_fom = np.where(np.isfinite(choice_fom), choice_fom, np.inf)
+            if current is not None and not reach[current]:
+                current = None
+    if params.divert_weight > 0.0 and np.isfinite(centres).all():
+        choice_fom = choice_fom * _divert_factor(centres, s, pred, _column_pitch_m(centres) or 1.0, params)
+    rule = params.rule_low if _low(params, altitude_m(vehicle)) and params.rule_low != "same" else params.rule
+    idx = choose(choice_fom, rule, current, params.hysteresis_margin)
+    if params.site_bound == "first-scan" and s.site_bound_ne_m is None:
+        s = replace(s, site_bound_ne_m=_scan_bounds(pose_exp, scan.request, ground_z))
+    inside = _inside_bound(centres, s, params)
+    if inside is not None and not inside[idx]:
+        idx = _best_inside(choice_fom, inside, current, centres, pred)
+    near = _near_site(centres, s, params)
+    keep = near is not None and not bool(near.any())
+    if near is not None and near.any() and not near[idx]:
+        idx = _best_inside(choice_fom, near, current, centres, pred)
+    holding = s.site_ne_m is not None and params.hold_alt_m > 0.0 and altitude_m(vehicle) <= params.hold_alt_m
+    if holding and current is not None:
+        idx = current
+    cyc.foms = tuple(tuple(float(x) for x in row) for row in fom)
+    s = replace(s, scans_accepted=s.scans_accepted + 1, last_scan_t_us=scan.t_exposure_us,
+                decisions=s.decisions + 1)
+    cand = (float(centres[idx][0]), float(centres[idx][1]))
+    kept_idx = current if current is not None else (params.grid[0] // 2, params.grid[1] // 2)
+    survey = params.survey_window_fraction > 0.0 and s.site_ne_m is None
+    spot = (params.spot_alt_m > 0.0 and altitude_m(vehicle) <= params.spot_alt_m and s.site_ne_m is not None
+            and not holding)
+    if survey or spot:
+        if survey:
+            got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, params.survey_window_fraction,
+                               params.survey_distinct_ratio, params.survey_max_level)
+        else:
+            got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, judge=judge)
+        if got is not None:
+            cand, idx, _ = got
+        elif s.site_ne_m is not None:
+            cand, idx = s.site_ne_m, kept_idx  # nothing reachable beats it: keep the site
+        keep = False
+    if (keep or holding) and s.site_ne_m is not None:
+        # no subframe near the site, or below the hold altitude: keep it (and look at it again next cycle)
+        cand, idx = s.site_ne_m, kept_idx
+    alt = altitude_m(vehicle)
+    if math.isfinite(cand[0]) and math.isfinite(cand[1]) and s.site_ne_m is not None:
+        over = _over_budget(s, cand, pred, params)
+        if over is not None:
+            cyc.event("budget", f"site change refused: {over[0]:.2f} kg of steering propellant "
+                                f"estimated, budget {over[1]:.2f} kg", estimated_kg=over[0], budget_kg=over[1],
+                      site_n_m=cand[0], site_e_m=cand[1])
+            cand, idx = s.site_ne_m, kept_idx
+    refused: str | None = None
+    if not (math.isfinite(cand[0]) and math.isfinite(cand[1])):
+        refused = "its centre ray misses the ground"
+    elif not params.point_gimbal and not _off_axis_ok(ground_to_tan(pose_now, cand[0], cand[1], ground_z), params):
+        refused = "outside the total field of view"
+    flat = [float(x) for x in fom.ravel()]
+    if refused is None:
+        s = replace(s, site_index=idx, site_ne_m=cand)
+        cyc.chosen = idx
+        anchor: tuple[int, int] | None = idx if params.scan_placement == "anchor" and not keep else None
+    else:
+        cyc.event("site_refused", f"subframe {idx} refused: {refused}", index=idx, reason=refused,
+                  site_n_m=cand[0], site_e_m=cand[1])
+        s = replace(s, sites_refused=s.sites_refused + 1)
+        anchor = None
+    s = _steer(s, cyc, pred, params)
+    if refused is None:
+        plan = s.plan
+        v0 = plan.v0_ne_mps if plan is not None else (0.0, 0.0)
+        cyc.event(
+            "decision",
+            f"alt {alt:.0f} m: site {idx[0]},{idx[1]} at N {cand[0]:.1f} E {cand[1]:.1f}, "
+            f"bias {math.hypot(*v0):.1f} m/s",
+            alt_m=alt, index=idx, site_n_m=cand[0], site_e_m=cand[1], foms=tuple(flat),
+            fom_kind=params.fom_low if _low(params, alt) and params.fom_low != "same" else params.fom,
+            rule=rule, pip_n_m=pred.impact_ne_m[0], pip_e_m=pred.impact_ne_m[1],
+            time_to_go_s=pred.time_to_go_s, bias_n_mps=v0[0], bias_e_mps=v0[1],
+            limited_by=plan.limited_by if plan is not None else None, request_id=scan.request.request_id,
+            centres_ne_m=tuple(float(x) for x in centres.ravel()),
+            steering_kg_est=extra_propellant_kg(s.extra_dv_mps, params),
+        )
+    if s.site_ne_m is not None:
+        s = _place_request(s, cyc, vehicle, pose_now, ground_z, s.site_ne_m, anchor, True, params)
+        return s, Mode.TRACK, "site chosen"
+    s = _place_request(s, cyc, vehicle, pose_now, ground_z, pred.impact_ne_m, None, False, params)
+    return s, Mode.ACQUIRE, "no site yet"
