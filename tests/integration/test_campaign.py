@@ -18,6 +18,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from proctree import alive, children
 
 from hil import campaign_db
 from hil.campaign import CampaignSpec, RunTask, WorkerPair, _context, run_campaign
@@ -65,31 +66,6 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
         else:
             os.environ["AVGS_CACHE_DIR"] = old
         assert zenoh_shm_segments() - before == set()
-
-
-def _children_of(pid: int) -> set[int]:
-    out = set()
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[1]) == pid:
-                out.add(int(d.name))
-    return out
-
-
-def _alive(pids: set[int]) -> set[int]:
-    alive = set()
-    for p in pids:
-        try:
-            state = (Path("/proc") / str(p) / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if state != "Z":
-            alive.add(p)
-    return alive
 
 
 def _campaign_cmd(scenario: Path, out: Path, runs: int, modes: str) -> list[str]:
@@ -168,9 +144,9 @@ def test_killed_campaign_resumes_to_the_same_database(tiny: Path, tmp_path: Path
     db_path = out / campaign_db.DB_NAME
     deadline = time.monotonic() + 120.0
     done = 0
-    children: set[int] = set()
+    workers: set[int] = set()
     while time.monotonic() < deadline and proc.poll() is None:
-        children |= _children_of(proc.pid)
+        workers |= children(proc.pid)
         if db_path.is_file():
             with sqlite3.connect(db_path, timeout=10) as db:
                 try:
@@ -186,9 +162,9 @@ def test_killed_campaign_resumes_to_the_same_database(tiny: Path, tmp_path: Path
     proc.wait(timeout=10)
     # its worker processes do not outlive it
     deadline = time.monotonic() + 30.0
-    while _alive(children) and time.monotonic() < deadline:
+    while alive(workers) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not _alive(children)
+    assert not alive(workers)
 
     resumed = subprocess.run(_campaign_cmd(tiny, out, 2, modes), capture_output=True, text=True, timeout=150)
     assert resumed.returncode == 0, resumed.stderr[-2000:]

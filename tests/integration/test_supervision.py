@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from proctree import alive, children
 
 from hil.procs import Supervisor, free_port, python_command
 from hil.sil import SilOptions, run_sil
@@ -171,33 +172,6 @@ def test_a_blackout_is_logged_by_the_simulator_and_never_steered_through(
         any(e.get("event") == "link" for e in events)
 
 
-def _children(pid: int) -> set[int]:
-    """Live (not zombie) children of `pid`."""
-    out = set()
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid and fields[0] != "Z":
-            out.add(int(d.name))
-    return out
-
-
-def _alive(pids: set[int]) -> set[int]:
-    alive = set()
-    for p in pids:
-        try:
-            state = (Path("/proc") / str(p) / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if state != "Z":
-            alive.add(p)
-    return alive
-
-
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
 def test_a_signal_to_a_campaign_leaves_no_program_running(sig: int, tmp_path: Path, avgs_cache_dir: Path) -> None:
     out = tmp_path / f"campaign-{signal.Signals(sig).name}"
@@ -210,15 +184,15 @@ def test_a_signal_to_a_campaign_leaves_no_program_running(sig: int, tmp_path: Pa
     seen: set[int] = set()
     try:
         def workers_up() -> bool:
-            seen.update(_children(proc.pid))
+            seen.update(children(proc.pid, live_only=True))
             return len(seen) >= 4  # two pairs of a simulator and a flight software
         assert _wait_for(workers_up, 120), "the worker pairs did not start"
         proc.send_signal(sig)
         proc.wait(timeout=60)
-        assert _wait_for(lambda: not _alive(seen), 15.0), _alive(seen)
+        assert _wait_for(lambda: not alive(seen), 15.0), alive(seen)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-        for p in _alive(seen):
+        for p in alive(seen):
             os.kill(p, signal.SIGKILL)
