@@ -372,6 +372,9 @@ class Executive:
             self._note_refusals(t_us, self._outstanding)
         t0 = time.perf_counter()
         vehicle = self.link.latest_state()
+        oldest_us = self.link.state_oldest_t_us()
+        if vehicle is not None and oldest_us is not None and oldest_us < vehicle.t_us:
+            vehicle = dc_replace(vehicle, oldest_part_t_us=oldest_us)  # a part kept from an earlier set: as old
         if scan is not None and vehicle is not None:
             scan = pose_at_exposure(scan, vehicle, self.guidance)
         designated = None
@@ -399,7 +402,6 @@ class Executive:
         self.link.send_cycle_marker(CycleMarker(cycle=int(k), t_us=int(t_us)))
         self._answer, self._reanswered = (int(k), int(t_us), cmds), 0
         self.stats.cycles += 1
-        oldest_us = self.link.state_oldest_t_us()
         state_age_ms = (t_us - oldest_us) / 1e3 if vehicle is not None and oldest_us is not None else None
         rec = CycleRecord(int(k), int(t_us), self.state.mode.name.lower(), overrun_cycles,
                           int(scan.frame_counter) if scan is not None else None, step_ms, latency_ms,

@@ -381,6 +381,9 @@ def _stale_reason(vehicle: VehicleState | None, now_us: int, params: GuidancePar
     age_s = (now_us - vehicle.t_us) / _US
     if age_s > params.state_timeout_s:
         return f"vehicle state {age_s:.2f} s old (timeout {params.state_timeout_s:g} s)"
+    if vehicle.oldest_part_t_us is not None and (now_us - vehicle.oldest_part_t_us) / _US > params.state_timeout_s:
+        part_s = (now_us - vehicle.oldest_part_t_us) / _US
+        return f"part of the vehicle state {part_s:.2f} s old (timeout {params.state_timeout_s:g} s)"
     values = (*vehicle.pos_ned_m, *vehicle.vel_ned_mps, *vehicle.att_q_wxyz)
     if not all(math.isfinite(v) for v in values):
         return "vehicle state not finite"

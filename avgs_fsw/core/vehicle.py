@@ -23,3 +23,6 @@ class VehicleState:
     landed: bool = False
     gimbal_q_wxyz: tuple[float, float, float, float] | None = None
     """Camera attitude (camera frame to NED) when a gimbal reports it."""
+    oldest_part_t_us: int | None = None
+    """When the state is put together from several messages: the vehicle time of the oldest of them
+    (an attitude or height kept from an earlier set whose new one was lost). None: all at `t_us`."""

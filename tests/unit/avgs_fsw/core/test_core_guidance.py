@@ -366,6 +366,19 @@ def test_recovery_after_fallback() -> None:
     assert cmd.chosen_index == (2, 2) and is_steering(cmd)
 
 
+def test_a_state_with_a_part_older_than_the_timeout_is_stale() -> None:
+    """A state put together with an attitude or height kept from an earlier set (its new one lost) is as
+    old as that part: no steering on it."""
+    s, cmd1 = tracking()
+    assert is_steering(cmd1)
+    fresh = vehicle(2.0, 500.0)
+    s2, cmd, ev = run(s, 2.0, dataclasses.replace(fresh, oldest_part_t_us=int(1.0 * S)))
+    assert s2.mode is Mode.FALLBACK and not is_steering(cmd)
+    assert any(e.kind == "fallback" and "part of the vehicle state 1.00 s old" in e.text for e in ev)
+    s3, cmd, _ = run(s, 2.0, dataclasses.replace(fresh, oldest_part_t_us=int(1.8 * S)))  # 0.2 s: fresh enough
+    assert s3.mode is Mode.TRACK and is_steering(cmd)
+
+
 def test_a_lost_vehicle_is_sent_nothing_and_its_plan_is_kept() -> None:
     """No state at all (the link lost): nothing commanded (a zero would stop the plan the vehicle flies out
     if it arrived, and it cannot be known to arrive); the plan is kept for the model of the vehicle."""
