@@ -58,8 +58,9 @@ log = logging.getLogger(__name__)
 #: Flight-software settings per mode, on top of the scenario's [guidance] table.
 MODES: dict[str, dict[str, Any]] = {
     "unguided": {"steer": False},
-    "guided-digital": {"fom": "digital", "rule": "row-column", "hysteresis_margin": 0.0},
-    "guided-lab": {"fom": "lab", "rule": "min", "hysteresis_margin": 0.0},
+    # the paper's two systems: its figures of merit and rules, and no slope refusal (the paper has none)
+    "guided-digital": {"fom": "digital", "rule": "row-column", "hysteresis_margin": 0.0, "slope_refusal": False},
+    "guided-lab": {"fom": "lab", "rule": "min", "hysteresis_margin": 0.0, "slope_refusal": False},
     # this project's best (docs/validation.md says what each setting is worth, measured on the same runs)
     "guided": {
         "fom": "gradient",             # fine-texture contrast over the mean level (avgs_fsw.core.texture)

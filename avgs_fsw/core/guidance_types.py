@@ -195,6 +195,18 @@ class GuidanceParams:
     bias_envelope_per_s: float = param(0.1, unit="1/s", min=0.0, max=10.0,
                                        doc="vehicle: largest bias accepted per metre above the "
                                            "constant-velocity altitude (0: no envelope)")
+    # slopes
+    slope_refusal: bool = param(True, doc="refuse candidate sites whose tilt along the sun, estimated from their "
+                                          "brightness against the first scan's median (avgs_fsw.core.slope), exceeds "
+                                          "`slope_limit_deg` less `slope_margin_deg`; needs `sun_elevation_deg`")
+    slope_limit_deg: float = param(10.0, unit="deg", min=1.0, max=60.0,
+                                   doc="steepest ground to touch down on (the hazard criterion's max_slope_deg)")
+    slope_margin_deg: float = param(1.0, unit="deg", min=0.0, max=30.0,
+                                    doc="candidates are refused from the limit less this (the estimate's error); "
+                                        "at most half the limit counts")
+    slope_window_m: float = param(10.0, unit="m", min=0.5, max=1000.0,
+                                  doc="width of the ground at a subframe's centre whose mean brightness gives "
+                                      "its slope (the windows of the footprint-scale choice use their own)")
 
     def __post_init__(self) -> None:
         if not self.lock_alt_m < self.activation_alt_m:
@@ -320,6 +332,9 @@ class GuidanceState:
     scans_rejected: int = 0
     fallbacks: int = 0
     sites_refused: int = 0
+    slope_reference_fs: float | None = None
+    """The level ground's brightness for the slope refusal: the median of the first scan used (the widest
+    view), kept for the landing, as the later, narrower scans may lie wholly on one slope."""
 
 
 def initial_state() -> GuidanceState:

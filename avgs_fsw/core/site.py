@@ -47,6 +47,12 @@ from avgs_fsw.core.planning import (
 )
 from avgs_fsw.core.scan import Scan, ScanRequest
 from avgs_fsw.core.scanning import _exposure_pose, _off_axis_ok, _place_request
+from avgs_fsw.core.slope import (
+    footprint_slopes_deg,
+    level_reference,
+    subframe_slopes_deg,
+    too_steep,
+)
 from avgs_fsw.core.spot import (
     best_spot,
     relative_texture,
@@ -64,6 +70,58 @@ from avgs_fsw.errors import InputError
 
 RELIEF_FOOTPRINT_M = 2.85
 """With `spot_score = relief`: the width over which the highest ground counts (the lander's footprint)."""
+
+
+def _slope_threshold_deg(params: GuidanceParams) -> float | None:
+    """The estimated slope above which a candidate is refused, or None when the refusal is off or the sun unknown."""
+    if not (params.slope_refusal and 0.0 < params.sun_elevation_deg < 90.0):
+        return None
+    return params.slope_limit_deg - min(params.slope_margin_deg, 0.5 * params.slope_limit_deg)
+
+
+def _steep(levels: npt.NDArray[np.float64] | None, scan: Scan, params: GuidanceParams, window_samples: int = 0,
+           reference: float | None = None) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.float64]] | None:
+    """Which candidates are too steep along the sun, and their estimated slopes (deg, + toward the sun).
+
+    `levels`: the candidates' mean brightness (windows of the scan mosaic); None: the central
+    `window_samples` of each subframe. `reference`: the level ground's brightness (None: this
+    scan's median). None when the refusal is off or there is no level-ground reference (a black scan).
+    """
+    limit = _slope_threshold_deg(params)
+    if limit is None:
+        return None
+    try:
+        ref = level_reference(scan.subframes) if reference is None else reference
+        if levels is None:
+            slopes = subframe_slopes_deg(scan.subframes, params.sun_elevation_deg, window_samples, ref)
+        else:
+            slopes = footprint_slopes_deg(levels, ref, params.sun_elevation_deg)
+    except InputError:
+        return None
+    return too_steep(slopes, limit), slopes
+
+
+def _slope_event(cyc: _Cycle | None, steep: npt.NDArray[np.bool_], slopes: npt.NDArray[np.float64],
+                 what: str, params: GuidanceParams) -> None:
+    if cyc is None or not steep.any():
+        return
+    worst = float(slopes[steep][np.argmax(np.abs(slopes[steep]))])
+    limit = _slope_threshold_deg(params)
+    cyc.event("slope_refused", f"{int(steep.sum())} of {steep.size} {what} refused: slope along the sun "
+                               f"up to {worst:+.1f} deg (refused over {limit:.1f} deg)",
+              count=int(steep.sum()), of=int(steep.size), candidates=what, steepest_deg=worst,
+              refuse_over_deg=limit, limit_deg=params.slope_limit_deg,
+              refused=tuple((int(i), int(j)) for i, j in zip(*np.nonzero(steep), strict=True))
+              if what == "subframes" else ())
+
+
+def _slope_window_samples(centres: npt.NDArray[np.float64], scan: Scan, params: GuidanceParams) -> int:
+    """Samples across `slope_window_m` at the subframe centres (at least 3)."""
+    pitch = _column_pitch_m(centres) if centres.shape[1] > 1 else math.nan
+    elems = scan.request.samples[1]
+    if not (math.isfinite(pitch) and pitch > 0.0):
+        return max(3, elems // 10)
+    return int(min(max(round(params.slope_window_m / (pitch / elems)), 3), elems))
 
 
 def _low(params: GuidanceParams, alt_m: float) -> bool:
@@ -103,7 +161,7 @@ def _divert_factor(points: npt.NDArray[np.float64], s: GuidanceState, pred: Impa
 
 def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float, pred: ImpactPrediction,
                  params: GuidanceParams, window_fraction: float = 0.0, distinct_ratio: float = 0.0,
-                 max_level: float = 0.0, judge: FootprintJudge | None = None,
+                 max_level: float = 0.0, judge: FootprintJudge | None = None, cyc: _Cycle | None = None,
                  ) -> tuple[tuple[float, float], tuple[int, int], float] | None:
     """The best-scoring reachable window of the scan: (ground point, subframe holding it, score).
 
@@ -157,6 +215,10 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
     if max_level > 0.0:
         level = np.asarray(sm.level, dtype=np.float64)
         allowed &= level <= max_level * float(np.median(level))
+    steep = _steep(np.asarray(sm.level, dtype=np.float64), scan, params, reference=s.slope_reference_fs)
+    if steep is not None and (allowed & ~steep[0]).any():
+        allowed &= ~steep[0]  # too steep along the sun (none refused when every window would be)
+        _slope_event(cyc, steep[0] & np.isfinite(ground[..., 0]), steep[1], "windows", params)
     current: float | None = None
     if s.site_ne_m is not None:
         d = np.hypot(ground[..., 0] - s.site_ne_m[0], ground[..., 1] - s.site_ne_m[1])
@@ -165,6 +227,8 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
         still = not params.reachability or bool(allowed[k])
         if float(d[k]) <= 0.5 * window_m and still:
             current = float(score[k])
+        if steep is not None and bool(steep[0][k]) and bool((allowed & ~steep[0]).any()):
+            current = None  # the site is too steep: any allowed window may take over
     pick = best_spot(score, allowed, current, params.hysteresis_margin)
     if pick is None:
         return None
@@ -272,10 +336,31 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
             choice_fom = np.where(np.isfinite(choice_fom), choice_fom, np.inf)
             if current is not None and not reach[current]:
                 current = None
+    if s.slope_reference_fs is None and _slope_threshold_deg(params) is not None:
+        try:  # the first scan's median: the widest view of the level ground, kept for the landing
+            s = replace(s, slope_reference_fs=level_reference(scan.subframes))
+        except InputError:
+            pass
+    steep = _steep(None, scan, params, _slope_window_samples(centres, scan, params), s.slope_reference_fs)
+    refused_mask = steep[0] if steep is not None and steep[0].any() and not steep[0].all() else None
+    if steep is not None and refused_mask is not None:
+        if current is not None and refused_mask[current]:
+            current = None
+        _slope_event(cyc, refused_mask, steep[1], "subframes", params)
     if params.divert_weight > 0.0 and np.isfinite(centres).all():
         choice_fom = choice_fom * _divert_factor(centres, s, pred, _column_pitch_m(centres) or 1.0, params)
     rule = params.rule_low if _low(params, altitude_m(vehicle)) and params.rule_low != "same" else params.rule
-    idx = choose(choice_fom, rule, current, params.hysteresis_margin)
+    unrefused = choice_fom
+    if refused_mask is not None:
+        # too steep along the sun: worse than any other subframe, in order of their scores
+        finite = np.isfinite(choice_fom)
+        worst = float(np.max(np.abs(choice_fom[finite]))) if finite.any() else 1.0
+        choice_fom = np.where(refused_mask, 2.0 * worst + 1.0 + choice_fom, choice_fom)
+    # a rule over rows and columns must not let a refused subframe spoil its row and column: it chooses
+    # on the scores as they are, and a refused choice gives way to the lowest other subframe
+    idx = choose(choice_fom if rule == "min" else unrefused, rule, current, params.hysteresis_margin)
+    if refused_mask is not None and refused_mask[idx]:
+        idx = choose(choice_fom, "min", current, params.hysteresis_margin)
     if params.site_bound == "first-scan" and s.site_bound_ne_m is None:
         s = replace(s, site_bound_ne_m=_scan_bounds(pose_exp, scan.request, ground_z))
     inside = _inside_bound(centres, s, params)
@@ -299,9 +384,9 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
     if survey or spot:
         if survey:
             got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, params.survey_window_fraction,
-                               params.survey_distinct_ratio, params.survey_max_level)
+                               params.survey_distinct_ratio, params.survey_max_level, cyc=cyc)
         else:
-            got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, judge=judge)
+            got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, judge=judge, cyc=cyc)
         if got is not None:
             cand, idx, _ = got
         elif s.site_ne_m is not None:
