@@ -39,7 +39,7 @@ from dataclasses import replace as dc_replace
 from pathlib import Path
 from typing import IO, Any, Protocol
 
-from avgs_fsw.camera.driver import CameraDriver
+from avgs_fsw.camera.driver import CameraDriver, ScanRequestError
 from avgs_fsw.core.guidance import (
     Commands,
     Event,
@@ -363,7 +363,14 @@ class Executive:
                 self._say(ev)
             self._outstanding = request
         if self._outstanding is not None:
-            scan = self.camera.scan(self._outstanding, self.params.scan_timeout_s)
+            try:
+                scan = self.camera.scan(self._outstanding, self.params.scan_timeout_s)
+            except ScanRequestError as exc:  # the device can never serve it (e.g. several rasters on a camera
+                scan = None                  # that reads one): a missing scan, said, and guidance falls back
+                self._say(Event(t_us, "scan_rejected", f"camera cannot take request "
+                                                       f"{self._outstanding.request_id}: {exc}",
+                                {"request_id": self._outstanding.request_id, "by": "driver"}),
+                          severity=Severity.WARNING)
             t_scan = time.perf_counter()
             if scan is None:
                 self.stats.scans_missing += 1

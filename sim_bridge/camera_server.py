@@ -40,10 +40,17 @@ import numpy.typing as npt
 import zenoh
 
 from avgs_fsw.camera.driver import CameraInfo, FrameError, SampleType, clip_request
-from avgs_fsw.camera.wire import REQUEST_STRUCT, encode_frame, encode_info, read_request, set_nonce
+from avgs_fsw.camera.wire import (
+    REQUEST_STRUCT,
+    encode_frame,
+    encode_info,
+    plausible_request_length,
+    read_request,
+    set_nonce,
+)
 from avgs_fsw.camera.zenoh_driver import DEFAULT_ENDPOINT, camera_keys, zenoh_config
 from avgs_fsw.core.rotation import matrix_to_quat
-from avgs_fsw.core.scan import Scan, ScanRequest
+from avgs_fsw.core.scan import Raster, Scan, ScanRequest
 from avgs_fsw.params import param
 from sim_bridge.camera.params import CameraParams
 from sim_bridge.errors import SimError
@@ -255,10 +262,12 @@ class CameraServer:
         try:
             payload = query.payload
             size = 0 if payload is None else len(payload)
-            if payload is None or size != REQUEST_STRUCT.size:  # refused from its length, never copied
+            if payload is None or not plausible_request_length(size):  # refused from its length, never copied
                 self._count("bad_requests")
-                log.warning("camera server: bad request: %d bytes, a request has %d", size, REQUEST_STRUCT.size)
-                query.reply_err(f"bad request: {size} bytes, a scan request has {REQUEST_STRUCT.size}")
+                log.warning("camera server: bad request: %d bytes, a request has %d (version 2) or 40 + 40 "
+                            "per raster (version 3)", size, REQUEST_STRUCT.size)
+                query.reply_err(f"bad request: {size} bytes, a scan request has {REQUEST_STRUCT.size} "
+                                "(version 2) or 40 + 40 per raster, 1 to 64 rasters (version 3)")
                 return
             try:
                 wire = read_request(payload.to_bytes())
@@ -268,6 +277,15 @@ class CameraServer:
                 query.reply_err(f"bad request: {exc}")
                 return
             request = wire.request
+            n = 1 + len(request.extra_rasters)
+            if n > self.info.max_rasters or any(not 1.0 <= r.zoom <= self.info.zoom_max for r in request.rasters):
+                self._count("bad_requests")
+                why = (f"bad request: request {request.request_id} has {n} rasters at zooms "
+                       f"{[r.zoom for r in request.rasters]}; this camera reads at most {self.info.max_rasters} "
+                       f"at zoom 1..{self.info.zoom_max:g}")
+                log.warning("camera server: %s", why)
+                query.reply_err(why)
+                return
             try:
                 data = set_nonce(self.render_frame(request), wire.nonce)
             except Exception as exc:  # the renderer is the owner's code: report, keep serving
@@ -298,17 +316,29 @@ class CameraServer:
         if scan.request.grid != request.grid or scan.request.samples != request.samples:
             raise SimError(f"renderer returned grid {scan.request.grid} of {scan.request.samples}, "
                            f"asked for {request.grid} of {request.samples}")
-        adjusted = (scan.request.center_tan != request.center_tan
-                    or scan.request.half_width_tan != request.half_width_tan)
-        samples = np.asarray(scan.subframes)
+        got, asked = scan.request.rasters, request.rasters
+        if len(got) != len(asked) or any((g.grid, g.samples, g.zoom) != (a.grid, a.samples, a.zoom)
+                                         for g, a in zip(got, asked, strict=False)):
+            raise SimError(f"renderer returned rasters {[(g.grid, g.samples, g.zoom) for g in got]}, asked for "
+                           f"{[(a.grid, a.samples, a.zoom) for a in asked]}")
+        adjusted = tuple(g.center_tan != a.center_tan or g.half_width_tan != a.half_width_tan
+                         for g, a in zip(got, asked, strict=True))
         want = self.info.sample_type
+        samples = self._as_described(np.asarray(scan.subframes), want)
+        more = tuple(self._as_described(np.asarray(a), want) for a in scan.extra_subframes)
+        self._counter += 1
+        scan = dataclasses.replace(scan, frame_counter=self._counter, subframes=samples, extra_subframes=more,
+                                   format_version=request.format_version)
+        return encode_frame(scan, stream_id=self.stream_id, placement_adjusted=adjusted[0],
+                            raster_adjusted=adjusted)
+
+    @staticmethod
+    def _as_described(samples: npt.NDArray[np.generic], want: SampleType) -> npt.NDArray[np.generic]:
         if samples.dtype != want.dtype:
             if want is not SampleType.F32 or samples.dtype.kind != "f":
                 raise SimError(f"renderer returned {samples.dtype} samples, the camera is described as {want.value}")
-            samples = samples.astype(np.float32)
-        self._counter += 1
-        scan = dataclasses.replace(scan, frame_counter=self._counter, subframes=samples)
-        return encode_frame(scan, stream_id=self.stream_id, placement_adjusted=adjusted)
+            return samples.astype(np.float32)
+        return samples
 
 
 # -- a synthetic scene ----------------------------------------------------------------------
@@ -343,16 +373,26 @@ class RampRenderer:
     def __call__(self, request: ScanRequest) -> Scan:
         if self.delay_s > 0:
             time.sleep(self.delay_s)
-        request = clip_request(self.info, request)
+        extra = request.extra_rasters
+        request = clip_request(_zoomed_info(self.info, request.zoom), dataclasses.replace(request, extra_rasters=()))
         key = (request.grid, request.samples, request.center_tan, request.half_width_tan)
         if self._cache is not None and self._cache[0] == key:
             subframes = self._cache[1]
         else:
             subframes = self._render(request)
             self._cache = (key, subframes)
+        placed: list[Raster] = []
+        more: list[npt.NDArray[np.generic]] = []
+        for r in extra:  # each raster clipped into the field of view at its zoom, like raster 0
+            one = clip_request(_zoomed_info(self.info, r.zoom),
+                               ScanRequest(request.request_id, r.center_tan, r.half_width_tan, r.grid, r.samples))
+            placed.append(Raster(one.center_tan, one.half_width_tan, r.grid, r.samples, r.zoom))
+            more.append(self._render(one))
+        request = dataclasses.replace(request, extra_rasters=tuple(placed))
         return Scan(request=request, frame_counter=0, t_exposure_us=request.t_request_us,
                     subframes=subframes, camera_pos_ned_m=(0.0, 0.0, -self.alt_m),
-                    camera_q_wxyz=NADIR_Q_WXYZ, pixel_clock_hz=self.info.pixel_clock_hz)
+                    camera_q_wxyz=NADIR_Q_WXYZ, pixel_clock_hz=self.info.pixel_clock_hz,
+                    format_version=request.format_version, extra_subframes=tuple(more))
 
     def _render(self, request: ScanRequest) -> npt.NDArray[np.generic]:
         rows, cols = request.grid
@@ -369,14 +409,23 @@ class RampRenderer:
         return np.ascontiguousarray(np.rint(np.clip(sub, 0.0, 1.0) * st.full_scale), dtype=st.dtype)
 
 
+def _zoomed_info(info: CameraInfo, zoom: float) -> CameraInfo:
+    """The description's fields of view at `zoom` (narrowed by it)."""
+    if zoom == 1.0:
+        return info
+    tu, tv = info.tfv_half_tan
+    return dataclasses.replace(info, tfv_half_tan=(tu / zoom, tv / zoom), max_sfv_half_tan=info.max_sfv_half_tan / zoom)
+
+
 def synthetic_info(*, grid: tuple[int, int] = (3, 3), samples: tuple[int, int] = (100, 100),
                    sample_type: SampleType = SampleType.F32, tfv_deg: float = 60.0,
-                   pixel_clock_hz: float = 100e3) -> CameraInfo:
-    """The description of the synthetic camera."""
+                   pixel_clock_hz: float = 100e3, max_rasters: int = 8, zoom_max: float = 10.0) -> CameraInfo:
+    """The description of the synthetic camera (`max_rasters=1`: a version 2 camera, one raster per request)."""
     t = math.tan(math.radians(tfv_deg) / 2.0)
     return CameraInfo(driver="zenoh", model=f"synthetic ramp camera ({tfv_deg:g} deg square TFV)",
                       grid=grid, samples=samples, sample_type=sample_type, tfv_half_tan=(t, t),
-                      max_sfv_half_tan=t, pixel_clock_hz=pixel_clock_hz)
+                      max_sfv_half_tan=t, pixel_clock_hz=pixel_clock_hz, max_rasters=max_rasters,
+                      zoom_max=zoom_max if max_rasters > 1 else 1.0)
 
 
 @contextlib.contextmanager
@@ -421,7 +470,8 @@ def info_from_camera_params(params: CameraParams, *, grid: tuple[int, int] = (3,
                                             f"{params.tfv_shape} TFV, {params.pixel_clock_hz:g} Hz)",
                       grid=grid, samples=samples, sample_type=SampleType.F32, tfv_half_tan=(t, t),
                       max_sfv_half_tan=t / math.sqrt(2.0) if circle else t,
-                      pixel_clock_hz=params.pixel_clock_hz, tfv_shape="circle" if circle else "rectangle")
+                      pixel_clock_hz=params.pixel_clock_hz, tfv_shape="circle" if circle else "rectangle",
+                      max_rasters=params.max_rasters, zoom_max=params.zoom_max)
 
 
 def _pair(text: str) -> tuple[int, int]:
@@ -442,13 +492,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--sample-type", default="f32", choices=[s.value for s in SampleType])
     p.add_argument("--tfv-deg", type=float, default=60.0)
     p.add_argument("--delay-s", type=float, default=0.0, help="wait this long before each reply")
+    p.add_argument("--max-rasters", type=int, default=8, help="rasters per exposure (1: a version 2 camera)")
     p.add_argument("--parent-pid", type=int, default=None, help="exit when this process is gone")
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     info = synthetic_info(grid=args.grid, samples=args.samples, sample_type=SampleType(args.sample_type),
-                          tfv_deg=args.tfv_deg)
+                          tfv_deg=args.tfv_deg, max_rasters=args.max_rasters)
     options = CameraServerOptions(vehicle=args.vehicle, listen=tuple(args.listen or [DEFAULT_ENDPOINT]),
                                   connect=tuple(args.connect), shm=args.shm, config=args.config)
     stop = threading.Event()

@@ -45,7 +45,7 @@ from avgs_fsw.camera.driver import (
     ScanRequestError,
     check_request,
 )
-from avgs_fsw.core.scan import Scan, ScanRequest
+from avgs_fsw.core.scan import Raster, Scan, ScanRequest
 
 RIG_ENTRY_POINT_GROUP = "avgs.camera_driver_rigs"
 SPEC_ENV = "AVGS_CAMERA_SPEC"
@@ -293,6 +293,36 @@ def other_rasters_when_flexible(ctx: ClauseContext) -> None:
     _means_match(ctx, check_scan(ctx.driver.scan(req, ctx.rig.timeout_s), req, info), info)
 
 
+def several_rasters_when_described(ctx: ClauseContext) -> None:
+    """A device that reads one raster per exposure (`max_rasters` 1, a version 2 camera) refuses a
+    request of several with ScanRequestError; one that reads more answers it: raster 0 as a single scan,
+    each extra raster's samples in `extra_subframes`, in its own grid, sample type and range."""
+    info = ctx.driver.describe()
+    need(isinstance(info.max_rasters, int) and info.max_rasters >= 1 and info.zoom_max >= 1.0,
+         f"max_rasters {info.max_rasters} and zoom_max {info.zoom_max}: at least 1")
+    hw = 0.3 * min(info.max_sfv_half_tan, *info.tfv_half_tan)
+    tu, tv = info.tfv_half_tan
+    fine = (Raster((0.1 * tu, 0.1 * tv), 0.2 * hw, (1, 1), (8, 8)), Raster((-0.1 * tu, 0.0), 0.1 * hw, (1, 2), (6, 4)))
+    req = ScanRequest(request_id=12, center_tan=(0.0, 0.0), half_width_tan=hw, grid=(2, 2), samples=(10, 10),
+                      t_request_us=7_000_000, extra_rasters=fine)
+    if info.max_rasters < 3 or not info.flexible_raster:
+        try:
+            ctx.driver.scan(req, ctx.rig.timeout_s)
+        except ScanRequestError:
+            return
+        raise ClauseFailed(f"a device that reads {info.max_rasters} raster(s) per exposure served 3 "
+                           "instead of raising ScanRequestError")
+    scan = check_scan(ctx.driver.scan(req, ctx.rig.timeout_s), req, info)
+    need(len(scan.extra_subframes) == 2 and len(scan.request.extra_rasters) == 2,
+         f"{len(scan.extra_subframes)} extra rasters of samples came back, asked for 2")
+    for k, (r, a) in enumerate(zip(fine, scan.extra_subframes, strict=True), start=1):
+        need(tuple(np.shape(a)) == r.grid + r.samples, f"raster {k} of shape {np.shape(a)}, asked {r.grid + r.samples}")
+        need(SampleType.of_dtype(np.asarray(a).dtype) is info.sample_type, f"raster {k} samples of another type")
+        v = np.asarray(a, dtype=np.float64) / info.sample_type.full_scale
+        need(bool(np.isfinite(v).all()) and v.min() >= -1e-6 and v.max() <= 1.0 + 1e-6,
+             f"raster {k} samples outside 0..1 of full scale or not finite")
+
+
 def request_outside_the_field_of_view_is_clipped_or_refused(ctx: ClauseContext) -> None:
     """A scan reaching outside the TFV is refused (ScanRequestError) or taken inside it and flagged so;
     malformed requests (negative half-width, NaN centre, empty grid) are refused."""
@@ -382,6 +412,7 @@ CLAUSES: tuple[Clause, ...] = (
     _clause(frame_counter_increases_and_ids_echo, True),
     _clause(off_centre_scan_places_the_subframes, True),
     _clause(other_rasters_when_flexible, True),
+    _clause(several_rasters_when_described, True),
     _clause(request_outside_the_field_of_view_is_clipped_or_refused, True),
     _clause(close_is_idempotent_and_reopen_works, False),
     _clause(stalled_device_times_out_with_none, True),

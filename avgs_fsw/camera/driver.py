@@ -104,6 +104,10 @@ class CameraInfo:
     tfv_shape: str = "rectangle"
     flexible_raster: bool = True
     """Other grids and sample counts than the nominal ones are served too."""
+    max_rasters: int = 1
+    """Most rasters one exposure may hold (1: a version 2 camera, one raster per request)."""
+    zoom_max: float = 1.0
+    """Largest zoom setting a raster may ask for (1: no zoom)."""
 
 
 @runtime_checkable
@@ -155,7 +159,24 @@ def fits_fov(info: CameraInfo, request: ScanRequest) -> bool:
 
 def check_request(info: CameraInfo, request: ScanRequest, *, within_fov: bool = True) -> None:
     """Raise ScanRequestError unless `request` is well formed for the device (and, with
-    `within_fov`, lies inside its field of view)."""
+    `within_fov`, lies inside its field of view).
+
+    A request with more rasters than the device reads in one exposure (`max_rasters`; 1 for a
+    version 2 camera) or a zoom it does not have is refused here, before anything is sent.
+    The extra rasters must be well formed too; whether they fit the field of view at their zoom
+    and the exposure's time is the device's call."""
+    where = f"scan request {request.request_id}"
+    n = 1 + len(request.extra_rasters)
+    if n > info.max_rasters:
+        what = ("reads one raster per exposure (scan format version 2)" if info.max_rasters == 1
+                else f"reads at most {info.max_rasters} rasters per exposure")
+        raise ScanRequestError(f"{where} has {n} rasters: {info.driver} camera {info.model!r} {what}")
+    for k, r in enumerate(request.rasters):
+        if not (math.isfinite(r.zoom) and 1.0 <= r.zoom <= info.zoom_max):
+            raise ScanRequestError(f"{where}: raster {k} zoom {r.zoom} is outside the 1..{info.zoom_max:g} "
+                                   f"of {info.driver} camera {info.model!r}")
+        if k > 0:
+            _check_raster_form(where, k, r.grid, r.samples, r.center_tan, r.half_width_tan)
     rows, cols = request.grid
     lines, elements = request.samples
     where = f"scan request {request.request_id}"
@@ -176,6 +197,15 @@ def check_request(info: CameraInfo, request: ScanRequest, *, within_fov: bool = 
             f"{where}: centre ({cu:.6g}, {cv:.6g}) half-width {hw:.6g} reaches outside the "
             f"field of view of {info.driver} (TFV half-widths {tu:.6g}, {tv:.6g}, {info.tfv_shape}; "
             f"largest scan half-width {info.max_sfv_half_tan:.6g})")
+
+
+def _check_raster_form(where: str, k: int, grid: tuple[int, int], samples: tuple[int, int],
+                       center: tuple[float, float], hw: float) -> None:
+    if min(*grid, *samples) < 1:
+        raise ScanRequestError(f"{where}: raster {k} grid {grid} and samples {samples} must be positive")
+    if not (math.isfinite(center[0]) and math.isfinite(center[1]) and math.isfinite(hw)) or hw <= 0.0:
+        raise ScanRequestError(f"{where}: raster {k} centre {center} and half-width {hw} "
+                               "must be finite, the half-width positive")
 
 
 def clip_request(info: CameraInfo, request: ScanRequest) -> ScanRequest:

@@ -31,7 +31,7 @@ import secrets
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from types import TracebackType
 
 import numpy as np
@@ -463,10 +463,14 @@ class ZenohCameraDriver:
                 return "geometry", f"adjusted placement of request {rid} is unusable: {exc}"
             log.info("zenoh camera: request %d scanned at centre %s half-width %.6g (adjusted by the device)",
                      rid, header.center_tan, header.half_width_tan)
+        problem = self._extra_raster_problem(header, scan, request)
+        if problem is not None:
+            return "geometry", problem
         if header.sample_type != self._info.sample_type:
             return "sample_type", (f"frame for request {rid} carries {header.sample_type.value} samples, "
                                    f"the camera described {self._info.sample_type.value}")
-        if header.sample_type.dtype.kind == "f" and not bool(np.isfinite(scan.subframes).all()):
+        if header.sample_type.dtype.kind == "f" and not (
+                bool(np.isfinite(scan.subframes).all()) and all(bool(np.isfinite(a).all()) for a in scan.extra_subframes)):
             return "samples", f"frame for request {rid} holds non-finite samples"
         pos, q = header.camera_pos_ned_m, header.camera_q_wxyz
         if (pos is not None and not all(math.isfinite(x) for x in pos)) or (
@@ -478,6 +482,40 @@ class ZenohCameraDriver:
         if clock is not None and not (math.isfinite(clock) and clock > 0.0):
             return "pose", f"frame for request {rid} carries pixel clock {clock} Hz: finite and positive needed"
         return None
+
+
+    def _extra_raster_problem(self, header: FrameHeader, scan: Scan, request: ScanRequest) -> str | None:
+        """Why the frame's rasters beyond the first (and raster 0's zoom) are not the ones asked, or None."""
+        assert self._info is not None
+        rid = request.request_id
+        if len(header.extra_rasters) != len(request.extra_rasters) or header.zoom != request.zoom:
+            return (f"frame for request {rid} has {1 + len(header.extra_rasters)} rasters at zoom {header.zoom:g}, "
+                    f"asked for {1 + len(request.extra_rasters)} at zoom {request.zoom:g}")
+        for k, (got, want) in enumerate(zip(header.extra_rasters, request.extra_rasters, strict=True), start=1):
+            if got.grid != want.grid or got.samples != want.samples or got.zoom != want.zoom:
+                return (f"frame for request {rid} has raster {k} of grid {got.grid} of {got.samples} at zoom "
+                        f"{got.zoom:g}, asked for {want.grid} of {want.samples} at zoom {want.zoom:g}")
+            same = (_close(got.center_tan[0], want.center_tan[0]) and _close(got.center_tan[1], want.center_tan[1])
+                    and _close(got.half_width_tan, want.half_width_tan))
+            if same:
+                continue
+            if not header.raster_adjusted(k):
+                return (f"frame for request {rid} took raster {k} at centre {got.center_tan} half-width "
+                        f"{got.half_width_tan}, asked for {want.center_tan} {want.half_width_tan}, not flagged")
+            one = ScanRequest(rid, got.center_tan, got.half_width_tan, got.grid, got.samples)
+            try:
+                check_request(_zoomed(self._info, got.zoom), one)
+            except ScanRequestError as exc:
+                return f"adjusted raster {k} of request {rid} is unusable: {exc}"
+        return None
+
+
+def _zoomed(info: CameraInfo, zoom: float) -> CameraInfo:
+    """The device's field of view at `zoom` (narrowed by it), for checking a raster placed there."""
+    if zoom == 1.0:
+        return info
+    tu, tv = info.tfv_half_tan
+    return replace(info, tfv_half_tan=(tu / zoom, tv / zoom), max_sfv_half_tan=info.max_sfv_half_tan / zoom)
 
 
 def _matching(querier: zenoh.Querier) -> bool:

@@ -208,6 +208,38 @@ class GuidanceParams:
                                   doc="width of the ground at a subframe's centre whose mean brightness gives "
                                       "its slope (the windows of the footprint-scale choice use their own)")
 
+    # adaptive scanning
+    adaptive_scan: bool = param(False, doc="below `adaptive_alt_m`, each exposure is a coarse survey raster and "
+                                           "fine rasters over the best candidate footprints of the last scan "
+                                           "(the current site first), and the site is chosen on the fine "
+                                           "samples (avgs_fsw.core.scanning); needs a camera that reads "
+                                           "several rasters per exposure")
+    adaptive_alt_m: float = param(400.0, unit="m", min=0.0, max=10000.0,
+                                  doc="at and below this altitude, with a site chosen, exposures are adaptive")
+    adaptive_survey_samples: tuple[int, int] = param((80, 80), unit="sample", min=2, max=4096,
+                                                     doc="lines, elements of each survey subframe in an "
+                                                         "adaptive exposure (fewer than `samples`: the fine "
+                                                         "rasters take the rest of the cycle's samples)")
+    adaptive_fine_count: int = param(3, min=1, max=8, doc="fine rasters per exposure: the current site and the "
+                                                          "next-best footprints of the survey")
+    adaptive_fine_samples: int = param(100, unit="sample", min=8, max=1024,
+                                       doc="samples across each (square, one-subframe) fine raster")
+    adaptive_fine_m: float = param(10.0, unit="m", min=1.0, max=1000.0,
+                                   doc="ground width of each fine raster (the footprint window and room "
+                                       "to move it)")
+    adaptive_zoom: float = param(2.0, unit="1", min=1.0, max=100.0,
+                                 doc="zoom of an adaptive exposure (all its rasters, so no zoom change), "
+                                     "lowered to what keeps every raster inside the zoomed field of view")
+    adaptive_sample_budget: int = param(88000, unit="sample", min=1, max=10_000_000,
+                                        doc="samples an adaptive exposure may hold in all; fine rasters that "
+                                            "do not fit are left out (0.88 s at 100 kHz leaves the camera's "
+                                            "retraces and settles within its 0.95 s)")
+    adaptive_fine_score: str = param("texture", choices=("texture", "peak"),
+                                     doc="how a fine raster's footprint windows are scored: their mean fine "
+                                         "texture (as the survey's), or their strongest local feature (the "
+                                         "largest 3x3-smoothed departure from the local level, over the "
+                                         "mean level: one rock or its shadow in the footprint counts)")
+
     def __post_init__(self) -> None:
         if not self.lock_alt_m < self.activation_alt_m:
             raise ParamError(f"lock_alt_m: {self.lock_alt_m} m must be below activation_alt_m "
@@ -276,7 +308,7 @@ class Event:
 
     t_us: int
     kind: str
-    """One of: state, decision, fallback, scan_rejected, site_refused, request."""
+    """One of: state, decision, fallback, scan_rejected, site_refused, slope_refused, budget, request."""
     text: str
     data: Mapping[str, object] = field(default_factory=dict)
 
@@ -336,6 +368,9 @@ class GuidanceState:
     """The level ground's brightness for the slope refusal: the median of the first scan used (the widest
     view), kept for the landing, as the later, narrower scans may lie wholly on one slope."""
 
+    # adaptive scanning
+    fine_candidates_ne_m: tuple[tuple[float, float], ...] = ()
+    """Ground points the next adaptive exposure puts its fine rasters on (the site first)."""
 
 def initial_state() -> GuidanceState:
     """The state before the first cycle (STANDBY)."""

@@ -17,8 +17,10 @@ from avgs_fsw.core.geometry import (
     CameraPose,
     anchored_request,
     centered_request,
+    ground_to_tan,
     half_width_tan_for,
     ray_to_ground,
+    rays_to_ground,
 )
 from avgs_fsw.core.guidance_types import (
     _US,
@@ -27,12 +29,19 @@ from avgs_fsw.core.guidance_types import (
     GuidanceState,
     _Cycle,
     _stale_reason,
+    altitude_m,
     camera_pose,
     ground_z_ned_m,
 )
 from avgs_fsw.core.impact import ImpactPrediction
 from avgs_fsw.core.rotation import Quat, matrix_to_quat
-from avgs_fsw.core.scan import SCAN_FORMAT_VERSION, Scan, ScanRequest
+from avgs_fsw.core.scan import (
+    MULTI_RASTER_FORMAT_VERSION,
+    SCAN_FORMAT_VERSION,
+    Raster,
+    Scan,
+    ScanRequest,
+)
 from avgs_fsw.core.vehicle import VehicleState
 from avgs_fsw.errors import InputError
 
@@ -149,6 +158,7 @@ def _place_request(s: GuidanceState, cyc: _Cycle, vehicle: VehicleState, pose: C
                   request_id=rid)
         chosen = (req, last[1])
     req, site_idx = chosen
+    req = _adaptive_exposure(req, s, vehicle, use_pose, ground_z, site_known, params)
     cyc.request = req
     gimbal_yaw = cyc.gimbal[1] if cyc.gimbal is not None else s.gimbal_yaw_deg
     return replace(
@@ -161,6 +171,55 @@ def _place_request(s: GuidanceState, cyc: _Cycle, vehicle: VehicleState, pose: C
         outstanding_target_ne_m=target, outstanding_anchor_index=anchor_index,
         outstanding_site_known=site_known,
     )
+
+
+def _half_width_on_ground(pose: CameraPose, uv: tuple[float, float], ground_z: float, width_m: float) -> float | None:
+    """Tangent half-width of a square that covers `width_m` of ground at `uv` both ways, or None."""
+    d = 1e-4
+    g = rays_to_ground(pose, np.array([uv, (uv[0] + d, uv[1]), (uv[0], uv[1] + d)]), ground_z)
+    if not np.all(np.isfinite(g)):
+        return None
+    scale = min(float(np.hypot(*(g[1] - g[0]))), float(np.hypot(*(g[2] - g[0])))) / d  # m per unit tan
+    if not scale > 0.0:
+        return None
+    return 0.5 * width_m / scale
+
+
+def adaptive_active(s: GuidanceState, vehicle: VehicleState, site_known: bool, params: GuidanceParams) -> bool:
+    """Whether the next exposure is an adaptive one (survey and fine rasters): below `adaptive_alt_m`
+    and above where the survey's own samples (at the nadir) are as fine as the fine rasters'."""
+    if not (params.adaptive_scan and site_known and bool(s.fine_candidates_ne_m)):
+        return False
+    alt = altitude_m(vehicle)
+    survey_m = alt * 2.0 * half_width_tan_for(params.sfv_full_deg) / (params.grid[1] * params.adaptive_survey_samples[1])
+    return alt <= params.adaptive_alt_m and survey_m > params.adaptive_fine_m / params.adaptive_fine_samples
+
+
+def _adaptive_exposure(req: ScanRequest, s: GuidanceState, vehicle: VehicleState, pose: CameraPose,
+                       ground_z: float, site_known: bool, params: GuidanceParams) -> ScanRequest:
+    """`req` as an adaptive exposure (survey samples, fine rasters, zoom) when adaptive scanning applies."""
+    if not adaptive_active(s, vehicle, site_known, params):
+        return req
+    survey = replace(req, samples=params.adaptive_survey_samples)
+    n = params.adaptive_fine_samples
+    budget = params.adaptive_sample_budget - survey.raster0.sample_count
+    fine: list[Raster] = []
+    for c in s.fine_candidates_ne_m[:params.adaptive_fine_count]:
+        if budget < n * n:
+            break
+        uv = ground_to_tan(pose, c[0], c[1], ground_z)
+        hw = None if uv is None else _half_width_on_ground(pose, uv, ground_z, params.adaptive_fine_m)
+        if uv is None or hw is None:
+            continue
+        fine.append(Raster(uv, hw, (1, 1), (n, n)))
+        budget -= n * n
+    if not fine:
+        return req
+    t = math.tan(math.radians(params.tfv_full_deg) / 2.0)
+    reach = max(math.hypot(abs(r.center_tan[0]) + r.half_width_tan, abs(r.center_tan[1]) + r.half_width_tan)
+                for r in (survey.raster0, *fine))
+    zoom = max(1.0, min(params.adaptive_zoom, t / reach * (1.0 - 1e-9)))
+    return replace(survey, zoom=zoom, extra_rasters=tuple(replace(r, zoom=zoom) for r in fine))
 
 
 def place_for_exposure(state: GuidanceState, vehicle: VehicleState | None, now_us: int,
@@ -204,9 +263,11 @@ def _request_default(s: GuidanceState, cyc: _Cycle, vehicle: VehicleState, pose:
 
 def _scan_problem(scan: Scan, s: GuidanceState, now_us: int, params: GuidanceParams) -> str | None:
     """Why a new scan cannot be used, or None if it passes the checks."""
-    if scan.format_version != SCAN_FORMAT_VERSION:
-        return f"format version {scan.format_version}, expected {SCAN_FORMAT_VERSION}"
     out = s.outstanding
+    want_version = out.format_version if out is not None else SCAN_FORMAT_VERSION
+    if scan.format_version not in (SCAN_FORMAT_VERSION, MULTI_RASTER_FORMAT_VERSION) or (
+            scan.format_version != want_version and out is not None):
+        return f"format version {scan.format_version}, expected {want_version}"
     rid = scan.request.request_id
     if out is None:
         return f"answers request {rid}, none outstanding"
@@ -221,6 +282,15 @@ def _scan_problem(scan: Scan, s: GuidanceState, now_us: int, params: GuidancePar
         return f"subframes of shape {shape}, expected {want}"
     if arr.dtype.kind not in "uif":
         return f"samples of type {arr.dtype}, expected integers or floats"
+    wanted = tuple((*r.grid, *r.samples) for r in out.extra_rasters)
+    got = tuple(tuple(getattr(a, "shape", ())) for a in scan.extra_subframes)
+    if got != wanted or len(scan.request.extra_rasters) != len(wanted):
+        return f"extra rasters of shapes {got}, expected {wanted}"
+    for a in scan.extra_subframes:
+        if not isinstance(a, np.ndarray) or a.dtype != arr.dtype:
+            return "extra rasters of another sample type than raster 0"
+        if a.dtype.kind == "f" and not bool(np.isfinite(a).all()):
+            return "extra raster samples hold NaN or infinite values"
     age_s = (now_us - scan.t_exposure_us) / _US
     if age_s > params.scan_max_age_s:
         return f"late: exposed {age_s:.2f} s ago (limit {params.scan_max_age_s:g} s)"

@@ -16,6 +16,7 @@ from dataclasses import replace
 import numpy as np
 import numpy.typing as npt
 
+from avgs_fsw.core.adaptive import Refuse, fine_candidates, fine_choice
 from avgs_fsw.core.choice import choose
 from avgs_fsw.core.contrast import digital_foms
 from avgs_fsw.core.geometry import (
@@ -122,6 +123,14 @@ def _slope_window_samples(centres: npt.NDArray[np.float64], scan: Scan, params: 
     if not (math.isfinite(pitch) and pitch > 0.0):
         return max(3, elems // 10)
     return int(min(max(round(params.slope_window_m / (pitch / elems)), 3), elems))
+
+
+def _slope_refuser(scan: Scan, s: GuidanceState, params: GuidanceParams) -> Refuse:
+    """The slope refusal for windows of adaptive scanning's rasters, from their mean levels."""
+    def refuse(levels: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_] | None:
+        steep = _steep(levels, scan, params, reference=s.slope_reference_fs)
+        return None if steep is None else steep[0]
+    return refuse
 
 
 def _low(params: GuidanceParams, alt_m: float) -> bool:
@@ -381,8 +390,11 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
     survey = params.survey_window_fraction > 0.0 and s.site_ne_m is None
     spot = (params.spot_alt_m > 0.0 and altitude_m(vehicle) <= params.spot_alt_m and s.site_ne_m is not None
             and not holding)
-    if survey or spot:
-        if survey:
+    fine = params.adaptive_scan and bool(scan.extra_subframes) and s.site_ne_m is not None and not holding
+    if survey or spot or fine:
+        if fine:  # adaptive scanning: the footprints judged on the fine rasters
+            got = fine_choice(s, scan, pose_exp, ground_z, pred, params, _slope_refuser(scan, s, params))
+        elif survey:
             got = _spot_choice(s, scan, pose_exp, ground_z, pred, params, params.survey_window_fraction,
                                params.survey_distinct_ratio, params.survey_max_level, cyc=cyc)
         else:
@@ -434,6 +446,9 @@ def _decide(s: GuidanceState, cyc: _Cycle, scan: Scan, vehicle: VehicleState, po
             centres_ne_m=tuple(float(x) for x in centres.ravel()),
             steering_kg_est=extra_propellant_kg(s.extra_dv_mps, params),
         )
+    if params.adaptive_scan and s.site_ne_m is not None:  # where the next fine rasters go
+        s = replace(s, fine_candidates_ne_m=fine_candidates(s, scan, pose_exp, ground_z, pred, params,
+                                                            _slope_refuser(scan, s, params)))
     if s.site_ne_m is not None:
         s = _place_request(s, cyc, vehicle, pose_now, ground_z, s.site_ne_m, anchor, True, params)
         return s, Mode.TRACK, "site chosen"

@@ -19,7 +19,8 @@ from hil.errors import UsageError
 from hil.keys import add_signing_arguments, signing_keys
 
 #: The executive's events shown on stderr by default (the per-cycle scan requests are not).
-SHOWN_EVENTS = frozenset({"decision", "state", "fallback", "site_refused", "scan_rejected", "link", "overrun"})
+SHOWN_EVENTS = frozenset({"decision", "state", "fallback", "site_refused", "slope_refused", "scan_rejected", "link",
+                          "overrun"})
 EXECUTIVE_LOGGER = "avgs_fsw.executive"
 
 

@@ -54,8 +54,28 @@ class CameraParams:
     subframe_retrace_s: float = param(200e-6, unit="s", min=0.0,
                                       doc="blanking between subframes in the raster signal")
     psf_sigma_samples: float = param(0.7, unit="samples", min=0.0, max=10.0,
-                                     doc="Gaussian optics blur, standard deviation in sample pitches "
-                                         "(0.7: MTF 0.42 at 30 kHz of a 100 kHz raster, 0.09 at Nyquist)")
+                                     doc="Gaussian blur of the video chain, standard deviation in sample "
+                                         "pitches (0.7: MTF 0.42 at 30 kHz of a 100 kHz raster, 0.09 at "
+                                         "Nyquist); the aperture's blur takes over where it is larger")
+    aperture_sigma_mrad: float = param(0.3, unit="mrad", min=0.0, max=100.0,
+                                       doc="the dissecting aperture's blur at zoom 1, standard deviation as "
+                                           "an angle (a 25 um aperture on a 25 mm photocathode under a 60 deg "
+                                           "field); divided by the zoom. A raster's blur is the larger of this "
+                                           "and psf_sigma_samples of its pitch")
+    zoom_max: float = param(10.0, unit="1", min=1.0, max=100.0,
+                            doc="largest zoom setting (the paper's lab lens: 10 to 1); zoom z narrows the "
+                                "total field of view and the aperture's angular blur by z")
+    zoom_change_s: float = param(0.1, unit="s", min=0.0, max=10.0,
+                                 doc="time the zoom servo takes for a change of setting, charged for every "
+                                     "change between consecutive rasters and from the last raster back "
+                                     "to the first (the next exposure starts where this one did)")
+    raster_settle_s: float = param(1e-3, unit="s", min=0.0, max=1.0,
+                                   doc="deflection to a new raster and settling, charged before every "
+                                       "raster after the first")
+    max_exposure_s: float = param(0.95, unit="s", min=1e-3, max=100.0,
+                                  doc="longest exposure (all its rasters, retraces, settles and zoom "
+                                      "changes at the pixel clock): the cycle's budget; longer is refused")
+    max_rasters: int = param(8, min=1, max=64, doc="most rasters one exposure may hold")
     gain: float = param(1.0, unit="FS/radiance", min=0.0,
                         doc="signal (fraction of full scale) per unit scene radiance")
     dark_level_fs: float = param(0.0, unit="FS", min=0.0, max=1.0,

@@ -24,11 +24,11 @@ import numpy as np
 import numpy.typing as npt
 
 from avgs_fsw.core.rotation import Quat, quat_to_matrix
-from avgs_fsw.core.scan import Scan, ScanRequest
-from sim_bridge.camera.fov import ScanPlacement, place_scan, sample_tan_axes
+from avgs_fsw.core.scan import Raster, Scan, ScanRequest
+from sim_bridge.camera.fov import ScanPlacement, place_scan, raster_start_times_s, sample_tan_axes
 from sim_bridge.camera.params import CameraParams
 from sim_bridge.camera.radiance_map import RadianceMap
-from sim_bridge.camera.sensor import apply_psf, apply_sensor, psf_margin
+from sim_bridge.camera.sensor import apply_psf, apply_sensor, blur_sigma_samples, psf_margin
 from sim_bridge.camera.workspace import Workspace, workspace
 from sim_bridge.errors import SimError
 
@@ -249,15 +249,42 @@ def _on_grid(i: F32, j: F32, n: tuple[int, int]) -> bool:
             and float(j.max()) <= n[1] - 1)
 
 
+def raster_blur_samples(raster: Raster, params: CameraParams) -> tuple[float, float]:
+    """The blur of a raster in its sample pitches, (along the elements, down the lines)."""
+    rows, cols = raster.grid
+    lines, elements = raster.samples
+    pu = 2.0 * raster.half_width_tan / (cols * elements)
+    pv = 2.0 * raster.half_width_tan / (rows * lines)
+    return blur_sigma_samples(params, pu, raster.zoom), blur_sigma_samples(params, pv, raster.zoom)
+
+
+@dataclass(frozen=True, slots=True)
+class _RasterImage:
+    footprint_m: float
+    lod_min: float
+    lod_max: float
+    outside_fraction: float
+    ground_height_m: float
+
+
 def _render(request: ScanRequest, camera_pos_ned_m: Sequence[float], camera_q_wxyz: Quat,
             scene: RadianceMap, params: CameraParams, rng: np.random.Generator, ws: Workspace
             ) -> tuple[F32, RenderInfo]:
-    """The scan mosaic in workspace memory (valid until the next render on this thread)."""
+    """Raster 0's mosaic in workspace memory (valid until the next render on this thread)."""
     t0 = time.perf_counter()
     placement = place_scan(request, params)
-    req = placement.request
     p, r = _pose(camera_pos_ned_m, camera_q_wxyz)
-    margin = psf_margin(params)
+    signal, ri = _render_raster(placement.request.raster0, p, r, scene, params, rng, ws)
+    info = RenderInfo(placement, ri.ground_height_m, ri.footprint_m, ri.lod_min, ri.lod_max,
+                      ri.outside_fraction, time.perf_counter() - t0)
+    return signal, info
+
+
+def _render_raster(req: Raster, p: npt.NDArray[np.float64], r: npt.NDArray[np.float64], scene: RadianceMap,
+                   params: CameraParams, rng: np.random.Generator, ws: Workspace) -> tuple[F32, _RasterImage]:
+    """One placed raster's mosaic in workspace memory (valid until the next render on this thread)."""
+    sigma_u, sigma_v = raster_blur_samples(req, params)
+    margin = max(psf_margin(params, sigma_u), psf_margin(params, sigma_v))
     u, v = sample_tan_axes(req, margin)
     shape = (v.size, u.size)
     probes = _Probes(u, v, p, r, scene)
@@ -313,12 +340,12 @@ def _render(request: ScanRequest, camera_pos_ned_m: Sequence[float], camera_q_wx
         outside = (i < 0.0) | (j < 0.0) | (i > n[0] - 1) | (j > n[1] - 1)
         outside_fraction = float(np.count_nonzero(outside)) / outside.size
     if margin:
-        image = apply_psf(image, params.psf_sigma_samples, out=ws.array("blurred", shape))
+        image = apply_psf(image, sigma_u, out=ws.array("blurred", shape),
+                          sigma_y_samples=None if sigma_v == sigma_u else sigma_v)
         image = image[margin:-margin, margin:-margin]
     out_shape = (shape[0] - 2 * margin, shape[1] - 2 * margin)
     signal = apply_sensor(image, params, rng, out=ws.array("signal", out_shape), ws=ws)
-    info = RenderInfo(placement, h0, foot_m, lod_min, lod_max, outside_fraction, time.perf_counter() - t0)
-    return signal, info
+    return signal, _RasterImage(foot_m, lod_min, lod_max, outside_fraction, h0)
 
 
 def render_mosaic(request: ScanRequest, camera_pos_ned_m: Sequence[float], camera_q_wxyz: Quat,
@@ -362,36 +389,60 @@ def take_scan(request: ScanRequest, camera_pos_ned_m: Sequence[float], camera_q_
               frame_counter: int, t_exposure_us: int) -> Scan:
     """A complete scan frame: samples, the request as taken (clipped if it had to be) and the pose.
 
-    `extra` carries: clipped (0/1), requested_center_u/v and requested_half_width
-    (when clipped), ground_height_m, footprint_m (median sample footprint),
-    lod_min/lod_max (pyramid levels), outside_fraction, render_ms.
+    Every raster of the request is rendered, raster 0 first (so a single-raster
+    scan draws its noise exactly as before), the extra ones into `extra_subframes`.
+    `extra` carries: clipped (0/1, any raster), requested_center_u/v and
+    requested_half_width (raster 0, when clipped), ground_height_m, footprint_m
+    (median sample footprint), lod_min/lod_max (pyramid levels),
+    outside_fraction (raster 0), exposure_s (what the exposure was charged),
+    render_ms; with extra rasters, rasters (their number) and per extra raster k:
+    footprint_m_k, clipped_k, t_start_s_k (its start in the exposure).
     """
-    mosaic, info = _render(request, camera_pos_ned_m, camera_q_wxyz, scene, params, rng, workspace())
-    req = info.placement.request
+    t0 = time.perf_counter()
+    ws = workspace()
+    placement = place_scan(request, params)
+    req = placement.request
+    p, r = _pose(camera_pos_ned_m, camera_q_wxyz)
+    mosaic, ri = _render_raster(req.raster0, p, r, scene, params, rng, ws)
+    subframes = mosaic_to_subframes(mosaic, req.grid, req.samples)
     extra = {
-        "clipped": 1.0 if info.placement.clipped else 0.0,
-        "ground_height_m": info.ground_height_m,
-        "footprint_m": info.footprint_m,
-        "lod_min": info.lod_min,
-        "lod_max": info.lod_max,
-        "outside_fraction": info.outside_fraction,
-        "render_ms": info.render_s * 1e3,
+        "clipped": 1.0 if placement.clipped else 0.0,
+        "ground_height_m": ri.ground_height_m,
+        "footprint_m": ri.footprint_m,
+        "lod_min": ri.lod_min,
+        "lod_max": ri.lod_max,
+        "outside_fraction": ri.outside_fraction,
+        "exposure_s": placement.exposure_s,
     }
-    if info.placement.clipped:
+    more: list[npt.NDArray[np.generic]] = []
+    if req.extra_rasters:
+        starts = raster_start_times_s(req, params)
+        extra["rasters"] = float(1 + len(req.extra_rasters))
+        for k, raster in enumerate(req.extra_rasters, start=1):
+            m, rk = _render_raster(raster, p, r, scene, params, rng, ws)
+            more.append(mosaic_to_subframes(m, raster.grid, raster.samples))
+            extra[f"footprint_m_{k}"] = rk.footprint_m
+            extra[f"clipped_{k}"] = 1.0 if placement.raster_clipped[k] else 0.0
+            extra[f"t_start_s_{k}"] = starts[k]
+    extra["render_ms"] = (time.perf_counter() - t0) * 1e3
+    if placement.raster_clipped[0]:
         extra.update(requested_center_u=request.center_tan[0], requested_center_v=request.center_tan[1],
                      requested_half_width=request.half_width_tan)
-        log.debug("%s", info.placement.reason)
+    if placement.clipped:
+        log.debug("%s", placement.reason)
     pos = tuple(float(c) for c in camera_pos_ned_m)
     q = tuple(float(c) for c in camera_q_wxyz)
     return Scan(
         request=req,
         frame_counter=frame_counter,
         t_exposure_us=t_exposure_us,
-        subframes=mosaic_to_subframes(mosaic, req.grid, req.samples),
+        subframes=subframes,
         camera_pos_ned_m=(pos[0], pos[1], pos[2]),
         camera_q_wxyz=(q[0], q[1], q[2], q[3]),
         pixel_clock_hz=params.pixel_clock_hz,
+        format_version=req.format_version,
         extra=extra,
+        extra_subframes=tuple(more),
     )
 
 

@@ -69,16 +69,37 @@ def normal_deviates(rng: np.random.Generator, shape: tuple[int, ...], out: F32 |
     return np.take(normal_table(), k, out=out, mode="clip")
 
 
-def psf_margin(params: CameraParams) -> int:
-    """Samples to render beyond the scan edge so that the blur there sees real scene."""
-    return math.ceil(3.0 * params.psf_sigma_samples) if params.psf_sigma_samples > 0.0 else 0
+def psf_margin(params: CameraParams, sigma_samples: float | None = None) -> int:
+    """Samples to render beyond the scan edge so that the blur there sees real scene.
+
+    `sigma_samples`: the raster's blur (default `psf_sigma_samples`)."""
+    sigma = params.psf_sigma_samples if sigma_samples is None else sigma_samples
+    return math.ceil(3.0 * sigma) if sigma > 0.0 else 0
 
 
-def apply_psf(image: F32, sigma_samples: float, out: F32 | None = None) -> F32:
-    """The image blurred by a Gaussian point-spread function of `sigma_samples` (edges reflected)."""
-    if sigma_samples <= 0.0:
+def blur_sigma_samples(params: CameraParams, pitch_tan: float, zoom: float = 1.0) -> float:
+    """A raster's blur in its own sample pitches: the video chain's `psf_sigma_samples`, or the
+    dissecting aperture's angular blur (`aperture_sigma_mrad` / zoom) over the pitch if larger.
+
+    The larger of the two, not their quadrature sum: the 0.7-pitch figure stands for the whole
+    camera at the nominal scan (its pitch, 1.2 mrad, is four times the aperture's 0.3 mrad), so
+    nominal scans are blurred as before; a finer raster is held at the aperture's angle.
+    """
+    ap = params.aperture_sigma_mrad * 1e-3 / zoom
+    if not pitch_tan > 0.0 or ap <= params.psf_sigma_samples * pitch_tan:
+        return params.psf_sigma_samples
+    return ap / pitch_tan
+
+
+def apply_psf(image: F32, sigma_samples: float, out: F32 | None = None,
+              sigma_y_samples: float | None = None) -> F32:
+    """The image blurred by a Gaussian point-spread function of `sigma_samples` (edges reflected).
+
+    `sigma_y_samples`: a different standard deviation down the lines (default: the same)."""
+    sigma_y = sigma_samples if sigma_y_samples is None else sigma_y_samples
+    if sigma_samples <= 0.0 and sigma_y <= 0.0:
         return image
-    res = cv2.GaussianBlur(image, (0, 0), dst=out, sigmaX=sigma_samples, sigmaY=sigma_samples,
+    res = cv2.GaussianBlur(image, (0, 0), dst=out, sigmaX=sigma_samples, sigmaY=sigma_y,
                            borderType=cv2.BORDER_REFLECT)
     return np.asarray(res, dtype=np.float32)
 

@@ -275,7 +275,7 @@ def test_the_package_is_installed_apart_from_the_checkout(vendor: Vendor) -> Non
 def test_avgs_drivers_check_passes_the_vendor_driver(vendor: Vendor) -> None:
     proc = vendor.avgs("drivers", "--check", "acmecam")
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "acmecam: passes the contract (10 passed, 0 failed, 1 skipped)" in proc.stdout
+    assert "acmecam: passes the contract (11 passed, 0 failed, 1 skipped)" in proc.stdout
     assert "FAIL" not in proc.stdout
 
 
@@ -283,7 +283,7 @@ def test_the_installed_pytest_plugin_runs_the_contract_in_the_vendor_s_own_tests
     proc = vendor.run("-m", "pytest", "-p", "avgs_fsw.camera.pytest_plugin", "--avgs-camera-driver", "acmecam",
                       "-q", "-p", "no:cacheprovider", str(vendor.package / "tests"), timeout_s=180)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "10 passed, 1 skipped" in proc.stdout, proc.stdout
+    assert "11 passed, 1 skipped" in proc.stdout, proc.stdout
 
 
 def test_a_driver_breaking_the_contract_fails_the_check_naming_the_clause(vendor: Vendor) -> None:

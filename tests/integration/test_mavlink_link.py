@@ -8,6 +8,7 @@ adapters' decoders.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -719,4 +720,37 @@ def test_the_executive_gives_the_link_the_guidance_s_position_filter() -> None:
         Executive(fsw, ReplayCameraDriver(), GuidanceParams(nav_filter_tau_s=3.0))
         assert isinstance(fsw.position_filter, PositionFilter) and fsw.position_filter.tau_s == 3.0
     finally:
+        _close_all(fsw, sim)
+
+
+def test_a_request_the_camera_can_never_serve_is_a_missing_scan_not_a_crash(tmp_path: Path) -> None:
+    """Several rasters asked of a camera that reads one (the replay driver): the driver refuses the request;
+    the cycle counts a missing scan and says why, and the flight software flies on."""
+    import cv2
+    import numpy as np
+
+    from avgs_fsw.camera.replay import ReplayCameraDriver, ReplayOptions
+    from avgs_fsw.core.guidance import GuidanceParams
+    from avgs_fsw.core.scan import Raster, ScanRequest
+    from avgs_fsw.executive import Executive
+
+    cv2.imwrite(str(tmp_path / "frame.png"), np.full((300, 300), 128, np.uint8))
+    camera = ReplayCameraDriver(ReplayOptions(path=str(tmp_path)))
+    camera.open()
+    sim, fsw = _pair()
+    try:
+        said: list[str] = []
+        ex = Executive(fsw, camera, GuidanceParams())
+        ex._say = lambda ev, severity=None: said.append(f"{ev.kind}: {ev.text}")  # type: ignore[method-assign]
+        state = _state(3_000_000)
+        assert sim.publish_state(state, force=True)
+        _fsw_wait_state(fsw, state.t_us)
+        req = ScanRequest(7, (0.0, 0.0), 0.2, extra_rasters=(Raster((0.05, 0.0), 0.01),))
+        ex.state = dataclasses.replace(ex.state, outstanding=req, outstanding_t_us=2_000_000)
+        ex._outstanding = req
+        ex._cycle(3_000_000, 0)
+        assert ex.stats.scans_missing == 1 and ex.stats.cycles == 1
+        assert any(t.startswith("scan_rejected: camera cannot take request 7") for t in said), said
+    finally:
+        camera.close()
         _close_all(fsw, sim)

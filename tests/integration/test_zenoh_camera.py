@@ -82,7 +82,7 @@ def frame_for(req):
     if case == 1:
         return b"\x00garbage" * 40
     if case == 2:
-        data = bytearray(good(req)); data[4:6] = struct.pack("<H", FRAME_FORMAT_VERSION + 1); return bytes(data)
+        data = bytearray(good(req)); data[4:6] = struct.pack("<H", FRAME_FORMAT_VERSION + 2); return bytes(data)
     if case == 3:
         return good(req)[:-100]
     if case == 4:

@@ -119,7 +119,8 @@ def _patch(data: bytes, offset: int, fmt: str, *values: object) -> bytes:
     (lambda d: d[:5], "short"),
     (lambda d: b"XXXX" + d[4:], "magic"),
     (lambda d: _patch(d, 4, "<H", 1), "version"),
-    (lambda d: _patch(d, 4, "<H", 3), "version"),
+    (lambda d: _patch(d, 4, "<H", 4), "version"),
+    (lambda d: _patch(d, 4, "<H", 3), "header"),  # a version 2 body under version 3: no raster table
     (lambda d: _patch(d, 6, "<H", 100), "header"),
     (lambda d: _patch(d, 6, "<H", 160), "header"),
     (lambda d: _patch(d, 6, "<H", MAX_HEADER_LEN + 1), "header"),
@@ -192,6 +193,8 @@ def test_request_round_trip_and_refusals() -> None:
     with pytest.raises(FrameError, match="magic"):
         decode_request(b"AVGF" + data[4:])
     with pytest.raises(FrameError, match="version"):
+        decode_request(_patch(data, 4, "<H", 4))
+    with pytest.raises(FrameError, match="rasters|size"):  # a version 2 body under version 3
         decode_request(_patch(data, 4, "<H", 3))
     with pytest.raises(FrameError, match="size"):
         decode_request(data + b"\x00")
