@@ -24,7 +24,13 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from avgs_fsw.core.geometry import CameraPose, ground_to_tan, rays_to_ground
+from avgs_fsw.core.geometry import (
+    CameraPose,
+    ground_to_tan,
+    rays_to_ground,
+    scan_ground_width_m,
+    subframe_at_tan,
+)
 from avgs_fsw.core.guidance_types import GuidanceParams, GuidanceState
 from avgs_fsw.core.impact import ImpactPrediction
 from avgs_fsw.core.planning import reach_mask
@@ -39,12 +45,9 @@ Refuse = Callable[[npt.NDArray[np.float64]], npt.NDArray[np.bool_] | None]
 def _windows(samples: npt.ArrayLike, req: ScanRequest, pose: CameraPose, ground_z: float,
              params: GuidanceParams) -> tuple[SpotMap, npt.NDArray[np.float64]] | None:
     """The footprint windows of one raster and their ground points, or None if it cannot hold one."""
-    h = req.half_width_tan
-    cu, cv = req.center_tan
-    edges = rays_to_ground(pose, np.array([[cu - h, cv], [cu + h, cv]]), ground_z)
-    if not np.all(np.isfinite(edges)):
+    width_m = scan_ground_width_m(pose, req, ground_z)
+    if width_m is None:
         return None
-    width_m = float(np.hypot(*(edges[1] - edges[0])))
     across = req.grid[1] * req.samples[1]
     try:
         win = window_samples_for(params.spot_window_m, width_m, across)
@@ -82,7 +85,8 @@ def _ndi() -> Any:
 
 
 def _allowed(ground: npt.NDArray[np.float64], s: GuidanceState, pred: ImpactPrediction,
-             params: GuidanceParams) -> npt.NDArray[np.bool_]:
+             params: GuidanceParams, sm: SpotMap, refuse: Refuse | None) -> npt.NDArray[np.bool_]:
+    """Windows seen, reachable, inside the bound (if any is), and not refused (unless every one would be)."""
     ok: npt.NDArray[np.bool_] = np.isfinite(ground[..., 0])
     if params.reachability:
         ok &= reach_mask(s, ground, pred, params, tolerance_m=0.25 * params.spot_window_m)
@@ -91,6 +95,10 @@ def _allowed(ground: npt.NDArray[np.float64], s: GuidanceState, pred: ImpactPred
         inside = (ground[..., 0] >= n0) & (ground[..., 0] <= n1) & (ground[..., 1] >= e0) & (ground[..., 1] <= e1)
         if inside.any():
             ok &= inside
+    if refuse is not None:
+        bad = refuse(np.asarray(sm.level, dtype=np.float64))
+        if bad is not None and (ok & ~bad).any():
+            ok &= ~bad
     return ok
 
 
@@ -109,11 +117,7 @@ def fine_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float,
         if got is None:
             continue
         sm, ground = got
-        ok = _allowed(ground, s, pred, params)
-        if refuse is not None:
-            bad = refuse(np.asarray(sm.level, dtype=np.float64))
-            if bad is not None and (ok & ~bad).any():
-                ok &= ~bad
+        ok = _allowed(ground, s, pred, params, sm, refuse)
         sc = peak_scores(samples, sm) if params.adaptive_fine_score == "peak" else sm.score
         scores.append(np.asarray(sc, dtype=np.float64).ravel())
         grounds.append(ground.reshape(-1, 2))
@@ -138,15 +142,10 @@ def fine_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float,
 
 def _subframe_of(req: ScanRequest, pose: CameraPose, g: tuple[float, float], ground_z: float) -> tuple[int, int]:
     """The survey subframe a ground point falls in (clamped to the grid; the centre one if it is not seen)."""
-    rows, cols = req.grid
     uv = ground_to_tan(pose, g[0], g[1], ground_z)
     if uv is None:
-        return rows // 2, cols // 2
-    h = req.half_width_tan
-    cu, cv = req.center_tan
-    col = int(min(max((uv[0] - (cu - h)) / (2 * h) * cols, 0), cols - 1))
-    row = int(min(max((uv[1] - (cv - h)) / (2 * h) * rows, 0), rows - 1))
-    return row, col
+        return req.grid[0] // 2, req.grid[1] // 2
+    return subframe_at_tan(req, uv)
 
 
 def fine_candidates(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float, pred: ImpactPrediction,
@@ -160,11 +159,7 @@ def fine_candidates(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: fl
     if got is None or params.adaptive_fine_count < 2:
         return tuple(out)
     sm, ground = got
-    ok = _allowed(ground, s, pred, params)
-    if refuse is not None:
-        bad = refuse(np.asarray(sm.level, dtype=np.float64))
-        if bad is not None and (ok & ~bad).any():
-            ok &= ~bad
+    ok = _allowed(ground, s, pred, params, sm, refuse)
     score = np.where(ok & np.isfinite(sm.score), sm.score, np.inf).ravel()
     pts = ground.reshape(-1, 2)
     apart = 0.5 * params.adaptive_fine_m

@@ -124,6 +124,26 @@ def rays_to_ground(pose: CameraPose, uv: npt.ArrayLike, ground_z_ned_m: float) -
     return out
 
 
+def scan_ground_width_m(pose: CameraPose, request: ScanRequest, ground_z_ned_m: float) -> float | None:
+    """Ground distance across the scan's middle line, edge to edge; None if either edge ray misses the ground."""
+    h = request.half_width_tan
+    cu, cv = request.center_tan
+    edges = rays_to_ground(pose, np.array([[cu - h, cv], [cu + h, cv]]), ground_z_ned_m)
+    if not np.all(np.isfinite(edges)):
+        return None
+    return float(np.hypot(*(edges[1] - edges[0])))
+
+
+def subframe_at_tan(request: ScanRequest, uv: tuple[float, float]) -> tuple[int, int]:
+    """The (row, col) of the subframe a tangent-plane point falls in, clamped to the grid."""
+    rows, cols = request.grid
+    h = request.half_width_tan
+    cu, cv = request.center_tan
+    col = int(min(max((uv[0] - (cu - h)) / (2 * h) * cols, 0), cols - 1))
+    row = int(min(max((uv[1] - (cv - h)) / (2 * h) * rows, 0), rows - 1))
+    return row, col
+
+
 def ray_to_ground(pose: CameraPose, u: float, v: float, ground_z_ned_m: float) -> tuple[float, float] | None:
     """(north, east) where the ray through (u, v) meets the plane z = ground_z_ned_m, or None."""
     ne = rays_to_ground(pose, (u, v), ground_z_ned_m)

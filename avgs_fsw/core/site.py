@@ -25,6 +25,8 @@ from avgs_fsw.core.geometry import (
     footprints,
     ground_to_tan,
     rays_to_ground,
+    scan_ground_width_m,
+    subframe_at_tan,
 )
 from avgs_fsw.core.guidance_types import (
     FootprintJudge,
@@ -183,12 +185,9 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
     beats the current site by the hysteresis margin (the site is then kept).
     """
     req = scan.request
-    h = req.half_width_tan
-    cu, cv = req.center_tan
-    edges = rays_to_ground(pose, np.array([[cu - h, cv], [cu + h, cv]]), ground_z)
-    if not np.all(np.isfinite(edges)):
+    width_m = scan_ground_width_m(pose, req, ground_z)
+    if width_m is None:
         return None
-    width_m = float(np.hypot(*(edges[1] - edges[0])))
     across = req.grid[1] * req.samples[1]
     window_m = max(params.spot_window_m, window_fraction * width_m)
     win = window_samples_for(window_m, width_m, across)
@@ -246,10 +245,8 @@ def _spot_choice(s: GuidanceState, scan: Scan, pose: CameraPose, ground_z: float
         if finite.size == 0 or not float(score[pick]) <= distinct_ratio * float(np.median(finite)):
             return None
     uv = sm.center_tan[pick]
-    rows, cols = req.grid
-    col = int(min(max((uv[0] - (cu - h)) / (2 * h) * cols, 0), cols - 1))
-    row = int(min(max((uv[1] - (cv - h)) / (2 * h) * rows, 0), rows - 1))
-    return (float(ground[pick][0]), float(ground[pick][1])), (row, col), float(score[pick])
+    return ((float(ground[pick][0]), float(ground[pick][1])), subframe_at_tan(req, (float(uv[0]), float(uv[1]))),
+            float(score[pick]))
 
 
 def _sun_in_mosaic(pose: CameraPose, request: ScanRequest, ground_z: float,
