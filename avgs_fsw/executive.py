@@ -53,7 +53,7 @@ from avgs_fsw.core.guidance import (
     step,
 )
 from avgs_fsw.core.navfilter import PositionFilter
-from avgs_fsw.core.scan import Scan, ScanRequest
+from avgs_fsw.core.scan import SCAN_FORMAT_VERSION, Scan, ScanRequest
 from avgs_fsw.core.snapshot import SnapshotError, from_plain, to_plain
 from avgs_fsw.core.vehicle import VehicleState
 from avgs_fsw.link.mavlink import FswLink
@@ -614,6 +614,11 @@ def _commands_json(c: Commands) -> dict[str, Any]:
         r = c.scan_request
         out["scan_request"] = {"id": r.request_id, "center_tan": list(r.center_tan),
                                "half_width_tan": r.half_width_tan}
+        if r.format_version > SCAN_FORMAT_VERSION:  # adaptive scanning: the zoom and the fine rasters too
+            out["scan_request"]["zoom"] = r.zoom
+            out["scan_request"]["extra_rasters"] = [
+                {"center_tan": list(x.center_tan), "half_width_tan": x.half_width_tan, "grid": list(x.grid),
+                 "samples": list(x.samples), "zoom": x.zoom} for x in r.extra_rasters]
     return out
 
 

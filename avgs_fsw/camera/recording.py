@@ -23,6 +23,19 @@ compression to pay per scan) named by the scan's frame counter, holding
     camera_pos_ned_m, camera_q_wxyz   the pose at exposure, NaN when the device gives none
     extra_json           the scan's extra values as a JSON object
 
+An exposure of several rasters, or one read at a zoom (scan format 3, what
+adaptive scanning asks for), is written as format version 3: the fields
+above for raster 0, and
+
+    zoom                 raster 0's zoom, as asked and as taken
+    asked_rasters        (n, 4) float: centre u, centre v, half-width, zoom of each extra raster asked for
+    asked_divisions      (n, 4) int: grid rows, cols, lines, elements of each
+    rasters, divisions   the same for the extra rasters as taken
+    rasterK_subframes    raster K's samples (K = 1..n), shaped as its division
+
+A scan of one raster at zoom 1 is still written as version 2, byte for byte
+as before, so older readers read the nominal recordings.
+
 and `camera.json` beside them the camera's description (the wire's info
 JSON). Version 1 files (written before this format) hold only subframes,
 t_exposure_us, request_id, center_tan and half_width_tan; the replay driver
@@ -43,18 +56,29 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 import numpy as np
 
 from avgs_fsw.camera.driver import CameraInfo, CameraUnavailableError, FrameError, SampleType
 from avgs_fsw.camera.wire import decode_info, encode_info
-from avgs_fsw.core.scan import SCAN_FORMAT_VERSION, Scan, ScanRequest
+from avgs_fsw.core.scan import (
+    MULTI_RASTER_FORMAT_VERSION,
+    SCAN_FORMAT_VERSION,
+    Raster,
+    Scan,
+    ScanRequest,
+)
 from avgs_fsw.errors import ParamError
 
 log = logging.getLogger(__name__)
 
 RECORDING_FORMAT_VERSION = 2
-"""Version of the `scan_NNNN.npz` layout; a file without `format_version` is version 1."""
+"""Version of the `scan_NNNN.npz` layout of a single raster at zoom 1; a file without `format_version` is
+version 1."""
+MULTI_RASTER_RECORDING_VERSION = 3
+"""Version of the layout of an exposure of several rasters or at a zoom (its extra rasters kept whole)."""
+_READS = (1, RECORDING_FORMAT_VERSION, MULTI_RASTER_RECORDING_VERSION)
 
 CAMERA_FILE = "camera.json"
 SCAN_FILE = re.compile(r"scan_(\d+)\.npz$")
@@ -87,25 +111,49 @@ def _nan_tuple(values: tuple[float, ...] | None, n: int) -> np.ndarray:
     return np.array(values if values is not None else (math.nan,) * n, dtype=np.float64)
 
 
+def _placements(rasters: tuple[Raster, ...]) -> tuple[np.ndarray, np.ndarray]:
+    place = np.array([(*r.center_tan, r.half_width_tan, r.zoom) for r in rasters], dtype=np.float64).reshape(-1, 4)
+    division = np.array([(*r.grid, *r.samples) for r in rasters], dtype=np.int64).reshape(-1, 4)
+    return place, division
+
+
+def _raster_fields(scan: Scan, asked: ScanRequest) -> dict[str, np.ndarray]:
+    """The version 3 fields: raster 0's zoom and every extra raster, as asked and as taken, with its samples."""
+    asked_place, asked_division = _placements(asked.extra_rasters)
+    place, division = _placements(scan.request.extra_rasters)
+    out = {"zoom": np.array([asked.zoom, scan.request.zoom], dtype=np.float64),
+           "asked_rasters": asked_place, "asked_divisions": asked_division, "rasters": place, "divisions": division}
+    for k, samples in enumerate(scan.extra_subframes, start=1):
+        out[f"raster{k}_subframes"] = np.asarray(samples)
+    return out
+
+
 def write_scan(directory: Path, scan: Scan, asked: ScanRequest) -> Path:
-    """Record `scan`, served for `asked`, as `scan_NNNN.npz` in `directory` (atomically); the path."""
+    """Record `scan`, served for `asked`, as `scan_NNNN.npz` in `directory` (atomically); the path.
+
+    Version 3 when the exposure holds more than one raster or a zoom, else version 2."""
+    multi = (MULTI_RASTER_FORMAT_VERSION in (scan.request.format_version, asked.format_version)
+             or bool(scan.extra_subframes))
+    extra = _raster_fields(scan, asked) if multi else {}
+    fields: dict[str, Any] = dict(
+        format_version=np.int64(MULTI_RASTER_RECORDING_VERSION if multi else RECORDING_FORMAT_VERSION),
+        scan_format_version=np.int64(scan.format_version),
+        frame_counter=np.int64(scan.frame_counter),
+        request_id=np.int64(asked.request_id),
+        t_request_us=np.int64(asked.t_request_us),
+        t_exposure_us=np.int64(scan.t_exposure_us),
+        center_tan=np.array(asked.center_tan, dtype=np.float64),
+        half_width_tan=np.float64(asked.half_width_tan),
+        scan_center_tan=np.array(scan.request.center_tan, dtype=np.float64),
+        scan_half_width_tan=np.float64(scan.request.half_width_tan),
+        subframes=np.asarray(scan.subframes),
+        pixel_clock_hz=np.float64(scan.pixel_clock_hz if scan.pixel_clock_hz is not None else math.nan),
+        camera_pos_ned_m=_nan_tuple(scan.camera_pos_ned_m, 3),
+        camera_q_wxyz=_nan_tuple(scan.camera_q_wxyz, 4),
+        extra_json=np.array(json.dumps({k: float(v) for k, v in scan.extra.items()})),
+        **extra)
     buf = io.BytesIO()
-    np.savez(buf,
-             format_version=np.int64(RECORDING_FORMAT_VERSION),
-             scan_format_version=np.int64(scan.format_version),
-             frame_counter=np.int64(scan.frame_counter),
-             request_id=np.int64(asked.request_id),
-             t_request_us=np.int64(asked.t_request_us),
-             t_exposure_us=np.int64(scan.t_exposure_us),
-             center_tan=np.array(asked.center_tan, dtype=np.float64),
-             half_width_tan=np.float64(asked.half_width_tan),
-             scan_center_tan=np.array(scan.request.center_tan, dtype=np.float64),
-             scan_half_width_tan=np.float64(scan.request.half_width_tan),
-             subframes=np.asarray(scan.subframes),
-             pixel_clock_hz=np.float64(scan.pixel_clock_hz if scan.pixel_clock_hz is not None else math.nan),
-             camera_pos_ned_m=_nan_tuple(scan.camera_pos_ned_m, 3),
-             camera_q_wxyz=_nan_tuple(scan.camera_q_wxyz, 4),
-             extra_json=np.array(json.dumps({k: float(v) for k, v in scan.extra.items()})))
+    np.savez(buf, **fields)
     path = directory / scan_file_name(scan.frame_counter)
     part = path.with_name(path.name + ".part")
     part.write_bytes(buf.getbuffer())
@@ -162,9 +210,9 @@ def read_scan(path: Path) -> RecordedScan:
     try:
         with np.load(path, allow_pickle=False) as z:
             version = _int(z, "format_version") if "format_version" in z.files else 1
-            if version not in (1, RECORDING_FORMAT_VERSION):
+            if version not in _READS:
                 raise FrameError("version", f"{path}: recording format version {version}, "
-                                            f"this end reads 1 and {RECORDING_FORMAT_VERSION}")
+                                            f"this end reads {', '.join(map(str, _READS))}")
             subframes = np.array(z["subframes"])
             if subframes.ndim != 4 or min(subframes.shape) < 1:
                 raise FrameError("size", f"{path}: subframes of shape {subframes.shape}, "
@@ -189,17 +237,64 @@ def read_scan(path: Path) -> RecordedScan:
                 t_req, taken_c, taken_hw, clock, pos, q = 0, asked_c, asked_hw, math.nan, None, None
                 counter = int(frame.group(1)) if frame else 0
                 scan_version, extra = SCAN_FORMAT_VERSION, {}
+            zooms: tuple[float, float] = (1.0, 1.0)
+            asked_more: tuple[Raster, ...] = ()
+            taken_more: tuple[Raster, ...] = ()
+            more: tuple[np.ndarray, ...] = ()
+            if version >= MULTI_RASTER_RECORDING_VERSION:
+                zooms, asked_more, taken_more, more = _read_rasters(z, path)
     except FrameError:
         raise
     except (OSError, ValueError, KeyError, TypeError, EOFError) as exc:
         raise FrameError("recording", f"{path}: not a readable recorded scan ({exc})") from None
-    asked = ScanRequest(rid, asked_c, asked_hw, grid=grid, samples=samples, t_request_us=t_req)
-    taken = ScanRequest(rid, taken_c, taken_hw, grid=grid, samples=samples, t_request_us=t_req)
+    asked = ScanRequest(rid, asked_c, asked_hw, grid=grid, samples=samples, t_request_us=t_req, zoom=zooms[0],
+                        extra_rasters=asked_more)
+    taken = ScanRequest(rid, taken_c, taken_hw, grid=grid, samples=samples, t_request_us=t_req, zoom=zooms[1],
+                        extra_rasters=taken_more)
     scan = Scan(request=taken, frame_counter=counter, t_exposure_us=t_exp, subframes=subframes,
                 camera_pos_ned_m=pos if pos is None else (pos[0], pos[1], pos[2]),
                 camera_q_wxyz=q if q is None else (q[0], q[1], q[2], q[3]),
-                pixel_clock_hz=None if math.isnan(clock) else clock, format_version=scan_version, extra=extra)
+                pixel_clock_hz=None if math.isnan(clock) else clock, format_version=scan_version, extra=extra,
+                extra_subframes=more)
     return RecordedScan(scan, asked, version, version >= 2, path)
+
+
+def _rasters_of(place: np.ndarray, division: np.ndarray, what: str, path: Path) -> tuple[Raster, ...]:
+    if place.ndim != 2 or place.shape[1] != 4 or division.shape != place.shape:
+        raise FrameError("size", f"{path}: {what} of shapes {place.shape} and {division.shape}, not (n, 4) each")
+    out = []
+    for k, (p, d) in enumerate(zip(place, division, strict=True), start=1):
+        cu, cv, hw, zoom = (float(x) for x in p)
+        rows, cols, lines, elements = (int(x) for x in d)
+        if not (all(math.isfinite(x) for x in (cu, cv, hw, zoom)) and hw > 0.0 and zoom >= 1.0
+                and min(rows, cols, lines, elements) >= 1):
+            raise FrameError("geometry", f"{path}: {what}: raster {k} placed at ({cu}, {cv}) half-width {hw} "
+                                         f"zoom {zoom}, division {tuple(d.tolist())}: not a raster")
+        out.append(Raster((cu, cv), hw, (rows, cols), (lines, elements), zoom))
+    return tuple(out)
+
+
+def _read_rasters(z: np.lib.npyio.NpzFile, path: Path) -> tuple[tuple[float, float], tuple[Raster, ...],
+                                                                   tuple[Raster, ...], tuple[np.ndarray, ...]]:
+    """A version 3 file's raster 0 zooms (asked, taken), extra rasters asked and taken, and their samples."""
+    zoom = np.asarray(z["zoom"], dtype=np.float64).reshape(-1)
+    if zoom.size != 2 or not np.isfinite(zoom).all() or zoom.min() < 1.0:
+        raise FrameError("geometry", f"{path}: zoom {zoom.tolist()}: not two zooms of 1 or more")
+    asked = _rasters_of(np.asarray(z["asked_rasters"], np.float64), np.asarray(z["asked_divisions"]),
+                        "asked_rasters", path)
+    taken = _rasters_of(np.asarray(z["rasters"], np.float64), np.asarray(z["divisions"]), "rasters", path)
+    more = []
+    for k, r in enumerate(taken, start=1):
+        key = f"raster{k}_subframes"
+        if key not in z.files:
+            raise FrameError("size", f"{path}: raster {k}: no samples ({key})")
+        a = np.array(z[key])
+        if a.shape != (*r.grid, *r.samples):
+            raise FrameError("size", f"{path}: raster {k}: samples of shape {a.shape}, its division is "
+                                     f"{(*r.grid, *r.samples)}")
+        SampleType.of_dtype(a.dtype)
+        more.append(a)
+    return (float(zoom[0]), float(zoom[1])), asked, taken, tuple(more)
 
 
 def list_scans(directory: Path) -> list[Path]:
@@ -227,8 +322,10 @@ def _as_recorded(scan: Scan, want: SampleType) -> Scan:
         kept = samples.astype(np.float32)  # a copy, whatever the dtype was
     else:
         kept = samples.copy()
+    more = tuple(np.asarray(a).astype(np.float32) if want is SampleType.F32 and np.asarray(a).dtype.kind == "f"
+                 else np.array(a) for a in scan.extra_subframes)
     return Scan(scan.request, scan.frame_counter, scan.t_exposure_us, kept, scan.camera_pos_ned_m,
-                scan.camera_q_wxyz, scan.pixel_clock_hz, scan.format_version, dict(scan.extra))
+                scan.camera_q_wxyz, scan.pixel_clock_hz, scan.format_version, dict(scan.extra), more)
 
 
 def recording_render(render: RenderFn, directory: Path | str, info: CameraInfo) -> RenderFn:

@@ -169,7 +169,13 @@ class ReplayCameraDriver:
                 tfv_half_tan=recorded.tfv_half_tan if recorded is not None else (t, t),
                 max_sfv_half_tan=recorded.max_sfv_half_tan if recorded is not None else t,
                 pixel_clock_hz=first.pixel_clock_hz,
-                tfv_shape=recorded.tfv_shape if recorded is not None else "rectangle", flexible_raster=False)
+                tfv_shape=recorded.tfv_shape if recorded is not None else "rectangle",
+                # matched by request, the recorded camera's rasters, divisions and zoom: the flight software
+                # asks what it asked in the run (each request is then held to the recorded one); in order,
+                # only the recorded division
+                flexible_raster=self.matching and recorded is not None and recorded.flexible_raster,
+                max_rasters=recorded.max_rasters if recorded is not None else 1,
+                zoom_max=recorded.zoom_max if recorded is not None else 1.0)
             if self.matching:
                 self._index()
         self._next = 0
@@ -252,6 +258,9 @@ class ReplayCameraDriver:
             rec = self._read(path)
             if rec is None:
                 return None
+            if len(rec.request.extra_rasters) != len(request.extra_rasters):
+                raise ScanRequestError(f"replay camera: {path} holds {1 + len(rec.request.extra_rasters)} "
+                                       f"rasters, asked for {1 + len(request.extra_rasters)}")
             if rec.request.grid != request.grid or rec.request.samples != request.samples:
                 raise ScanRequestError(f"replay camera: {path} holds grid {rec.request.grid} of "
                                        f"{rec.request.samples} samples, asked for {request.grid} of {request.samples}")
@@ -306,11 +315,15 @@ def _divergence(rec: RecordedScan, request: ScanRequest) -> str | None:
     asked = rec.asked
     if rec.request_time_known and asked.t_request_us != request.t_request_us:
         return f"placed at {request.t_request_us} us, recorded at {asked.t_request_us} us"
-    if asked.grid != request.grid or asked.samples != request.samples:
-        return f"grid {request.grid} of {request.samples}, recorded {asked.grid} of {asked.samples}"
-    a = (*asked.center_tan, asked.half_width_tan)
-    b = (*request.center_tan, request.half_width_tan)
-    if any(not math.isclose(x, y, rel_tol=1e-9, abs_tol=1e-12) for x, y in zip(a, b, strict=True)):
-        return (f"centre ({b[0]:.9g}, {b[1]:.9g}) half-width {b[2]:.9g}, recorded "
-                f"({a[0]:.9g}, {a[1]:.9g}) half-width {a[2]:.9g}")
+    if len(asked.extra_rasters) != len(request.extra_rasters):
+        return f"{1 + len(request.extra_rasters)} rasters, recorded {1 + len(asked.extra_rasters)}"
+    for k, (was, now) in enumerate(zip(asked.rasters, request.rasters, strict=True)):
+        what = f"raster {k}: " if asked.extra_rasters else ""
+        if was.grid != now.grid or was.samples != now.samples:
+            return f"{what}grid {now.grid} of {now.samples}, recorded {was.grid} of {was.samples}"
+        a = (*was.center_tan, was.half_width_tan, was.zoom)
+        b = (*now.center_tan, now.half_width_tan, now.zoom)
+        if any(not math.isclose(x, y, rel_tol=1e-9, abs_tol=1e-12) for x, y in zip(a, b, strict=True)):
+            return (f"{what}centre ({b[0]:.9g}, {b[1]:.9g}) half-width {b[2]:.9g} zoom {b[3]:g}, recorded "
+                    f"({a[0]:.9g}, {a[1]:.9g}) half-width {a[2]:.9g} zoom {a[3]:g}")
     return None

@@ -11,6 +11,7 @@ The replay driver's matching is also checked on small hand-made recordings.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Iterator
 from pathlib import Path
@@ -22,6 +23,7 @@ import pytest
 from avgs_fsw.camera import registry
 from avgs_fsw.camera.driver import CameraInfo, SampleType
 from avgs_fsw.camera.recording import (
+    MULTI_RASTER_RECORDING_VERSION,
     RECORDING_FORMAT_VERSION,
     list_scans,
     read_camera,
@@ -29,7 +31,7 @@ from avgs_fsw.camera.recording import (
     recording_render,
 )
 from avgs_fsw.camera.replay import ReplayCameraDriver
-from avgs_fsw.core.scan import Scan, ScanRequest
+from avgs_fsw.core.scan import Raster, Scan, ScanRequest
 from hil.cli import main
 from hil.sil import SilOptions, compare_runs, decisions_of, replay_options, run_sil
 
@@ -185,3 +187,104 @@ def test_an_unreadable_or_future_recording_is_refused_by_name(tmp_path: Path) ->
     with pytest.raises(Exception, match="scan_0001.npz is not a readable recorded scan"):
         d.open()
     assert isinstance(d, ReplayCameraDriver) and d.counters.rejections == {"version": 1}
+
+
+# -- exposures of several rasters (adaptive scanning) ----------------------------------------------
+
+ADAPTIVE = (*FAST, "guidance.adaptive_scan=true")
+
+
+def _multi(rid: int, fine_center: tuple[float, float] = (0.02, -0.01), zoom: float = 2.0) -> ScanRequest:
+    fine = Raster(fine_center, 0.01, grid=(1, 1), samples=(6, 6), zoom=zoom)
+    return ScanRequest(rid, (0.0, 0.0), 0.1, grid=(3, 3), samples=(4, 4), t_request_us=rid * 1_000_000,
+                       zoom=zoom, extra_rasters=(fine, Raster((-0.03, 0.0), 0.01, (1, 1), (5, 5), zoom)))
+
+
+MULTI_INFO = dataclasses.replace(INFO, max_rasters=4, zoom_max=10.0)
+
+
+def _record_multi(directory: Path, requests: list[ScanRequest]) -> None:
+    counter = iter(range(1, 100))
+
+    def render(req: ScanRequest) -> Scan:
+        more = tuple(np.full((*r.grid, *r.samples), req.request_id + k, np.float64)
+                     for k, r in enumerate(req.extra_rasters, start=1))
+        taken = dataclasses.replace(req, extra_rasters=tuple(dataclasses.replace(r, half_width_tan=0.009)
+                                                             for r in req.extra_rasters))
+        return Scan(taken, next(counter), req.t_request_us + 1_000_000,
+                    np.full((3, 3, 4, 4), req.request_id / 10.0, np.float64), pixel_clock_hz=100e3,
+                    format_version=req.format_version, extra_subframes=more)
+
+    recorder = recording_render(render, directory, MULTI_INFO)
+    for r in requests:
+        recorder(r)
+
+
+def test_an_exposure_of_several_rasters_is_recorded_whole(tmp_path: Path) -> None:
+    _record_multi(tmp_path, [_multi(1), _request(2)])
+    with np.load(tmp_path / "scan_0001.npz") as z:
+        assert int(z["format_version"]) == MULTI_RASTER_RECORDING_VERSION
+    with np.load(tmp_path / "scan_0002.npz") as z:  # one raster at zoom 1: the version 2 layout, as before
+        assert int(z["format_version"]) == RECORDING_FORMAT_VERSION == 2
+    rec = read_scan(tmp_path / "scan_0001.npz")
+    assert rec.asked == _multi(1)  # as asked, every raster
+    assert rec.scan.request.zoom == 2.0 and [r.half_width_tan for r in rec.scan.request.extra_rasters] == [0.009] * 2
+    assert [a.shape for a in rec.scan.extra_subframes] == [(1, 1, 6, 6), (1, 1, 5, 5)]
+    assert [float(a[0, 0, 0, 0]) for a in rec.scan.extra_subframes] == [2.0, 3.0]
+    assert all(a.dtype == np.float32 for a in rec.scan.extra_subframes)
+    assert rec.scan.format_version == 3
+
+
+def test_a_multi_raster_request_is_answered_whole_and_a_different_one_refused(tmp_path: Path) -> None:
+    _record_multi(tmp_path, [_multi(1), _multi(2), _multi(3)])
+    d = registry.create_from_spec(f"replay:path={tmp_path}")
+    d.open()
+    info = d.describe()
+    assert info.max_rasters == 4 and info.zoom_max == 10.0  # the recorded camera's, so the same requests pass
+    got = d.scan(_multi(1), 1.0)
+    assert got is not None and len(got.extra_subframes) == 2 and float(got.extra_subframes[1][0, 0, 0, 0]) == 3.0
+    assert d.scan(_multi(2, fine_center=(0.05, 0.0)), 1.0) is None  # a fine raster placed elsewhere
+    assert d.scan(_multi(3, zoom=3.0), 1.0) is None  # another zoom
+    assert isinstance(d, ReplayCameraDriver) and d.counters.rejections["diverged"] == 2
+    single = ScanRequest(3, (0.0, 0.0), 0.1, grid=(3, 3), samples=(4, 4), t_request_us=3_000_000)
+    assert d.scan(single, 1.0) is None and d.counters.rejections["diverged"] == 3  # one raster, recorded three
+    d.close()
+
+
+def test_a_broken_extra_raster_is_refused_by_name(tmp_path: Path) -> None:
+    _record_multi(tmp_path, [_multi(1)])
+    path = tmp_path / "scan_0001.npz"
+    with np.load(path) as z:
+        fields = {k: z[k] for k in z.files}
+    fields["raster2_subframes"] = np.zeros((1, 1, 4, 4), np.float32)  # not the 5 x 5 its division says
+    np.savez(path, **fields)
+    with pytest.raises(Exception, match=r"scan_0001.npz.*raster 2"):
+        read_scan(path)
+
+
+@pytest.fixture(scope="module")
+def recorded_adaptive(tmp_path_factory: pytest.TempPathFactory, avgs_cache_dir: Path) -> Iterator[Path]:
+    """One guided lockstep landing with adaptive scanning on (exposures of several rasters), recorded."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("AVGS_CACHE_DIR", str(avgs_cache_dir))
+        out = tmp_path_factory.mktemp("recorded-adaptive") / "run"
+        run_sil(SilOptions(seed=SEED, out=out, gcs_url=None, overrides=ADAPTIVE, timeout_s=200.0, plots=False))
+        yield out
+
+
+def test_avgs_replay_reproduces_an_adaptive_landing(recorded_adaptive: Path, tmp_path: Path,
+                                                    avgs_cache_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    multi = [read_scan(p) for p in list_scans(recorded_adaptive / "scans")]
+    assert sum(1 for r in multi if r.scan.extra_subframes) >= 5  # the landing did read fine rasters
+    requests = [e["commands"]["scan_request"] for e in _events(recorded_adaptive)
+                if e.get("kind") == "cycle" and "scan_request" in e["commands"]]
+    assert any(r.get("extra_rasters") for r in requests)  # and the events say where they went
+    monkeypatch.setenv("AVGS_CACHE_DIR", str(avgs_cache_dir))
+    out = tmp_path / "again"
+    assert main(["replay", str(recorded_adaptive), "--out", str(out)]) == 0
+    result = compare_runs(recorded_adaptive, out)
+    assert result["identical"], result["first_difference"]
+    assert result["touchdown"] == result["replayed_touchdown"] is not None
+    assert json.loads((out / "sim.json").read_text())["frames_served"] == 0
+    assert _stop(out)["scans_missing"] == _stop(recorded_adaptive)["scans_missing"]
+    assert _stop(out)["integrity"]["camera_refused"] == {}
