@@ -9,7 +9,8 @@ are flipped. Missing samples (NaN, or the GeoTIFF's nodata value) are filled
 from the nearest valid sample and counted in `meta["filled_samples"]`.
 
 A path of the form `synthetic:hills[,key=value...]` is no file: it names an
-elevation model generated here from a seed (`HillsParams`, `synthetic_hills`),
+elevation model generated here from a seed (`HillsParams`, `synthetic_hills`;
+`synthetic:tilted`, `TiltedParams`, is a tilted plane beside level ground),
 so a scenario can fly an elevation model with slopes across the lander's
 limit that any checkout rebuilds bit for bit, without a download.
 """
@@ -268,7 +269,69 @@ def synthetic_hills(p: HillsParams) -> tuple[npt.NDArray[np.float32], npt.NDArra
     return np.ascontiguousarray(ground, dtype=np.float32), albedo.astype(np.float32), info
 
 
-_SYNTHETIC = {"hills": (HillsParams, synthetic_hills)}
+@dataclass(frozen=True, slots=True)
+class TiltedParams:
+    """A synthetic model for the slope test: a smooth tilted plane beside smooth level ground.
+
+    West of `edge_east_m` (east coordinate below it) a plane tilted by
+    `tilt_deg` falls toward the west (`facing` west: it faces a sun in the
+    west) or rises toward it (`facing` east), over `width_m` or to the model's
+    edge; the rest is level, at the heights the plane reaches at its edges. Both carry
+    the same fine granularity and albedo, and no rocks: texture cannot tell
+    them apart, and a plane facing a low sun is brighter, so it reads the
+    smoother. Only the slope (above a 10 deg limit) makes the plane unsafe.
+    """
+
+    seed: int = param(1, min=0, max=2**63 - 1, doc="the model's seed (granularity and albedo)")
+    size_m: float = param(600.0, unit="m", min=50.0, max=5000.0, doc="side of the square model")
+    spacing_m: float = param(0.25, unit="m", min=0.05, max=10.0, doc="grid spacing")
+    tilt_deg: float = param(15.0, unit="deg", min=0.0, max=60.0, doc="the plane's slope")
+    facing: str = param("west", choices=("west", "east"),
+                        doc="where the plane's normal leans: west (downhill to the west, facing a sun in "
+                            "the west, as the shipped scenarios have it) or east")
+    edge_east_m: float = param(0.0, unit="m", min=-5000.0, max=5000.0,
+                               doc="where the plane meets the level ground (east coordinate)")
+    width_m: float = param(0.0, unit="m", min=0.0, max=5000.0,
+                           doc="the plane's width west of the edge, level ground beyond it again at the "
+                               "height the plane reaches there (0: the plane runs to the model's edge)")
+    granularity_rms_m: float = param(0.01, unit="m", min=0.0, max=1.0, doc="fine height noise")
+    granularity_scale_m: float = param(0.6, unit="m", min=0.01, max=100.0, doc="its correlation length")
+    albedo: float = param(0.8, min=0.0, max=1.0, doc="mean albedo")
+    albedo_variation: float = param(0.03, min=0.0, max=1.0, doc="rms of the albedo, relative to its mean")
+    albedo_scale_m: float = param(50.0, unit="m", min=0.1, max=10000.0, doc="its correlation length")
+
+    def __post_init__(self) -> None:
+        n = int(round(self.size_m / self.spacing_m)) + 1
+        if n * n > 80_000_000:
+            raise ParamError(f"size_m {self.size_m} m at spacing_m {self.spacing_m} m: {n} x {n} samples, "
+                             "more than 80 M")
+
+
+def synthetic_tilted(p: TiltedParams) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], dict[str, Any]]:
+    """Heights and albedo (grid order, centred on the origin) of `TiltedParams`."""
+    g_gran, g_albedo = (np.random.default_rng(k) for k in np.random.SeedSequence(p.seed).spawn(2))
+    n = int(round(p.size_m / p.spacing_m)) + 1
+    o = -(n - 1) * p.spacing_m / 2
+    x = o + np.arange(n) * p.spacing_m
+    _, east = np.meshgrid(x, x, indexing="ij")
+    grade = math.tan(math.radians(p.tilt_deg)) * (1.0 if p.facing == "west" else -1.0)
+    west = p.edge_east_m - p.width_m if p.width_m > 0 else -math.inf
+    on_plane = (east < p.edge_east_m) & (east >= west)
+    ground = (grade * (np.clip(east, west, None) - p.edge_east_m) * (east < p.edge_east_m)).astype(np.float32)
+    if p.granularity_rms_m > 0:
+        ground += smooth_noise((n, n), p.spacing_m, p.granularity_scale_m, g_gran) * np.float32(p.granularity_rms_m)
+    if p.albedo_variation > 0:
+        albedo = smooth_noise((n, n), p.spacing_m, p.albedo_scale_m, g_albedo)
+        albedo *= np.float32(p.albedo * p.albedo_variation)
+        albedo += np.float32(p.albedo)
+        np.clip(albedo, 0.0, 1.0, out=albedo)
+    else:
+        albedo = np.full((n, n), p.albedo, dtype=np.float32)
+    info = {"plane_fraction": float(np.count_nonzero(on_plane)) / on_plane.size}
+    return np.ascontiguousarray(ground, dtype=np.float32), albedo.astype(np.float32), info
+
+
+_SYNTHETIC = {"hills": (HillsParams, synthetic_hills), "tilted": (TiltedParams, synthetic_tilted)}
 
 
 def synthetic_dem(spec: str, spacing_m: float | None = None) -> Surface:
