@@ -44,7 +44,7 @@ from hil import campaign_db
 from hil.errors import HilError, UsageError
 from hil.procs import free_port, python_command, remove_segments, zenoh_shm_segments
 from hil.sil import MODES as SIL_MODES
-from hil.sil import scenario_guidance
+from hil.sil import PAPER_RULES, scenario_guidance
 
 log = logging.getLogger(__name__)
 
@@ -63,8 +63,10 @@ CAMPAIGN_MODES: dict[str, dict[str, Any]] = {
     "unguided": dict(SIL_MODES["unguided"]),
     "guided-lab": dict(SIL_MODES["guided-lab"]),
     "guided-digital": dict(SIL_MODES["guided-digital"]),
-    "oracle": {"steer": True},
-    "guided": dict(SIL_MODES["guided"]),  # this project's best: see hil.sil.MODES
+    # the designator steers to its site and the step makes no scan-based choice; its settings are the
+    # paper's rules it has always flown with (what it scans and refuses stays as it was)
+    "oracle": {**PAPER_RULES, "steer": True},
+    "guided": dict(SIL_MODES["guided"]),  # this project's best, the GuidanceParams defaults: see hil.sil.MODES
     # `guided` with the true clearance of each window in its footprint-scale stage (below 200 m): how
     # far a perfect judge of the footprints would take it (not a default mode)
     "guided-truth-low": dict(SIL_MODES["guided"]),

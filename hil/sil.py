@@ -55,30 +55,39 @@ from sim_bridge.scenario import Scenario, load_scenario
 
 log = logging.getLogger(__name__)
 
-#: Flight-software settings per mode, on top of the scenario's [guidance] table.
+#: The paper's rules where this project's guidance (the `GuidanceParams` defaults, the `guided` mode)
+#: goes further: one figure of merit and rule down to the lock altitude, each next scan anchored on the
+#: chosen subframe and placed electronically in the total field of view (no gimbal), no hysteresis, no
+#: step limit, no bound, no reachability, no footprint-scale stage and no survey of the first scan.
+#: Over them `guided-digital` and `guided-lab` fly the paper's two systems; `unguided` and the
+#: campaign's `oracle` observe and designate with them, as they always have.
+PAPER_RULES: dict[str, Any] = {
+    "fom": "digital",
+    "rule": "row-column",
+    "scan_placement": "anchor",
+    "site_step_max": 0.0,
+    "hysteresis_margin": 0.0,
+    "reachability": False,
+    "low_alt_m": 0.0,
+    "fom_low": "same",
+    "rule_low": "same",
+    "spot_alt_m": 0.0,
+    "point_gimbal": False,
+    "site_bound": "none",
+    "survey_window_fraction": 0.0,
+    "survey_distinct_ratio": 0.0,
+    "survey_max_level": 0.0,
+}
+
+#: Flight-software settings per mode, on top of the scenario's [guidance] table. `guided`, this
+#: project's best, is the `GuidanceParams` defaults (docs/validation.md says what each setting is worth,
+#: measured on the same runs); the other modes are overrides of them.
 MODES: dict[str, dict[str, Any]] = {
-    "unguided": {"steer": False},
+    "unguided": {**PAPER_RULES, "steer": False},
     # the paper's two systems: its figures of merit and rules, and no slope refusal (the paper has none)
-    "guided-digital": {"fom": "digital", "rule": "row-column", "hysteresis_margin": 0.0, "slope_refusal": False},
-    "guided-lab": {"fom": "lab", "rule": "min", "hysteresis_margin": 0.0, "slope_refusal": False},
-    # this project's best (docs/validation.md says what each setting is worth, measured on the same runs)
-    "guided": {
-        "fom": "gradient",             # fine-texture contrast over the mean level (avgs_fsw.core.texture)
-        "rule": "min",                 # the lowest subframe: with a figure of merit that ranks well, the best
-        "scan_placement": "centre",    # the next scan centred on the site: it can move any way, one subframe
-        "site_step_max": 1.5,          # at most to a neighbouring subframe; a scan moved off the site keeps it
-        "hysteresis_margin": 0.1,      # another site must be 10 % smoother to take over
-        "reachability": True,          # only subframes the vehicle can still reach
-        "low_alt_m": 300.0,            # two scales: below 300 m, where rocks are resolved, ...
-        "fom_low": "digital",          # ... the digital figure of merit finds them better
-        "rule_low": "min",
-        "spot_alt_m": 200.0,           # below 200 m: the smoothest reachable footprint-sized window of the scan
-        "point_gimbal": True,          # the gimbal points each scan (no total-field-of-view clamps)
-        "site_bound": "first-scan",    # sites inside the first scan's ground, as the paper's lab runs
-        "survey_window_fraction": 0.125,  # the first site: the smoothest window an eighth of the scan wide ...
-        "survey_distinct_ratio": 0.76,    # ... when one is distinctly smoother than the median window,
-        "survey_max_level": 1.3,          # ... and not much brighter (a slope facing the low sun)
-    },
+    "guided-digital": {**PAPER_RULES, "slope_refusal": False},
+    "guided-lab": {**PAPER_RULES, "fom": "lab", "rule": "min", "slope_refusal": False},
+    "guided": {},
 }
 
 

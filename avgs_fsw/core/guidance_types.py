@@ -50,7 +50,12 @@ class Mode(enum.Enum):
 
 @dataclass(frozen=True, slots=True)
 class GuidanceParams:
-    """Everything the guidance step is configured with."""
+    """Everything the guidance step is configured with.
+
+    The defaults are this project's guidance (the `guided` mode of `hil.sil.MODES`,
+    docs/validation.md says what each setting is worth); the paper's two systems
+    (`guided-digital`, `guided-lab`) are overrides of them (`hil.sil.PAPER_RULES`).
+    """
 
     activation_alt_m: float = param(1000.0, unit="m", min=1.0, max=100000.0,
                                     doc="altitude above the ground where site selection starts")
@@ -70,11 +75,13 @@ class GuidanceParams:
     grid: tuple[int, int] = param((3, 3), unit="subframe", min=1, max=15, doc="rows, columns of the scan")
     samples: tuple[int, int] = param((100, 100), unit="sample", min=2, max=4096,
                                      doc="lines, elements of each subframe")
-    fom: str = param("digital", choices=("digital", "lab", "gradient"),
+    fom: str = param("gradient", choices=("digital", "lab", "gradient"),
                      doc="figure of merit (gradient: fine-texture contrast over the mean level, "
-                         "avgs_fsw.core.texture)")
-    rule: str = param("row-column", choices=("min", "row-column"), doc="site choice rule")
-    hysteresis_margin: float = param(0.0, unit="1", min=0.0, max=10.0,
+                         "avgs_fsw.core.texture; digital, lab: the paper's two systems)")
+    rule: str = param("min", choices=("min", "row-column"),
+                      doc="site choice rule (min: the lowest subframe; row-column: the paper's digital "
+                          "simulation's)")
+    hysteresis_margin: float = param(0.1, unit="1", min=0.0, max=10.0,
                                      doc="keep the current site unless another is better by this "
                                          "fraction of its score (0: the paper's rule)")
     normalized_fom: bool = param(True, doc="digital figure of merit per sample")
@@ -100,31 +107,33 @@ class GuidanceParams:
                                         "period when the executive scans at the start of the next cycle); "
                                         "the scan is placed for the pose then")
     steer: bool = param(True, doc="command the bias and landing target (false: unguided, observe only)")
-    point_gimbal: bool = param(False, doc="point a gimbal at each scan (false: place scans "
-                                          "electronically in the total field of view)")
+    point_gimbal: bool = param(True, doc="point a gimbal at each scan (false: place scans "
+                                         "electronically in the total field of view, the paper's)")
     mount_q_wxyz: tuple[float, float, float, float] = param(
         NADIR_NORTH_UP_Q, unit="", min=-1.0, max=1.0,
         doc="camera-to-body rotation of a fixed camera (default: boresight along body z, "
             "image up along body x)")
     fallback_zero_bias: bool = param(True, doc="command a zero bias in fallback (false: send nothing)")
-    scan_placement: str = param("anchor", choices=("anchor", "centre"),
+    scan_placement: str = param("centre", choices=("anchor", "centre"),
                                 doc="anchor: the chosen subframe's centre stays where it was (the paper); "
                                     "centre: the next scan is centred on the site, so the site can move "
                                     "one subframe in any direction at each decision")
-    site_bound: str = param("none", choices=("none", "first-scan"),
+    site_bound: str = param("first-scan", choices=("none", "first-scan"),
                             doc="first-scan: sites only inside the ground the first decision's scan covered "
-                                "(the paper's laboratory runs)")
-    site_step_max: float = param(0.0, unit="subframe", min=0.0, max=100.0,
+                                "(as the paper's laboratory runs); none: anywhere in view")
+    site_step_max: float = param(1.5, unit="subframe", min=0.0, max=100.0,
                                  doc="a new site lies at most this many subframe pitches from the current "
                                      "one; a scan with none that near (one moved to stay in the total field "
                                      "of view) keeps the site (0: no limit, the paper's rules)")
-    low_alt_m: float = param(0.0, unit="m", min=0.0, max=100000.0,
+    low_alt_m: float = param(300.0, unit="m", min=0.0, max=100000.0,
                              doc="at and below this altitude `fom_low` and `rule_low` replace `fom` and "
                                  "`rule` (two scales: what tells rough from smooth from high up is not "
                                  "what finds the rocks near the ground); 0: one figure of merit throughout")
-    fom_low: str = param("same", choices=("same", "digital", "lab", "gradient"),
-                         doc="figure of merit at and below `low_alt_m`")
-    rule_low: str = param("same", choices=("same", "min", "row-column"), doc="site rule at and below `low_alt_m`")
+    fom_low: str = param("digital", choices=("same", "digital", "lab", "gradient"),
+                         doc="figure of merit at and below `low_alt_m` (where rocks are resolved, the "
+                             "digital one finds them better); same: `fom`")
+    rule_low: str = param("min", choices=("same", "min", "row-column"),
+                          doc="site rule at and below `low_alt_m`; same: `rule`")
     hold_alt_m: float = param(0.0, unit="m", min=0.0, max=10000.0,
                               doc="below this altitude the site chosen is kept (scans still scored); "
                                   "0: choose down to the lock altitude")
@@ -137,7 +146,7 @@ class GuidanceParams:
     isp_s: float = param(225.0, unit="s", min=1.0, max=10000.0, doc="specific impulse for the propellant estimate")
     nominal_thrust_accel_mps2: float = param(7.0, unit="m/s^2", min=0.1, max=100.0,
                                              doc="thrust acceleration of the nominal descent, for the estimate")
-    spot_alt_m: float = param(0.0, unit="m", min=0.0, max=10000.0,
+    spot_alt_m: float = param(200.0, unit="m", min=0.0, max=10000.0,
                               doc="at and below this altitude the site is the smoothest footprint-sized "
                                   "window of the whole scan the vehicle can reach, not a subframe centre "
                                   "(avgs_fsw.core.spot); 0: subframe centres down to the lock altitude")
@@ -167,23 +176,23 @@ class GuidanceParams:
     shadow_cap_m: float = param(2.0, unit="m", min=0.1, max=100.0,
                                 doc="with `spot_score = shadow`: clearances beyond this are equally good "
                                     "(then the texture decides)")
-    survey_window_fraction: float = param(0.0, unit="1", min=0.0, max=0.5,
+    survey_window_fraction: float = param(0.125, unit="1", min=0.0, max=0.5,
                                           doc="the first site is the smoothest reachable window this "
                                               "fraction of the first scan's width wide (a smooth area "
                                               "anywhere in the view, not one of nine subframe centres); "
                                               "0: the first site is a subframe centre")
-    survey_distinct_ratio: float = param(0.0, unit="1", min=0.0, max=1.0,
+    survey_distinct_ratio: float = param(0.76, unit="1", min=0.0, max=1.0,
                                          doc="the survey's window is taken only if its score is at most this "
                                              "fraction of the median window's (a distinctly smoother area in "
                                              "view); else the first site is a subframe centre; 0: always taken")
-    survey_max_level: float = param(0.0, unit="1", min=0.0, max=100.0,
+    survey_max_level: float = param(1.3, unit="1", min=0.0, max=100.0,
                                     doc="in the survey, no window brighter than this many times the median "
                                         "window counts (a slope facing a low sun is bright); 0: no limit")
     response_aware_steering: bool = param(True, doc="size each bias plan for the displacement the vehicle "
                                                    "will achieve (its lag, rate limit and envelope, from the "
                                                    "bias already applied), not for the ideal v0 T / 2")
-    reachability: bool = param(False, doc="choose only among subframes the vehicle can still reach "
-                                          "(an improvement on the paper's rules)")
+    reachability: bool = param(True, doc="choose only among subframes the vehicle can still reach "
+                                         "(an improvement on the paper's rules; false: the paper's)")
     reach_tolerance: float = param(0.25, unit="subframe", min=0.0, max=5.0,
                                    doc="how far short of a subframe centre still counts as reaching it, "
                                        "as a fraction of the distance between centres")
@@ -198,7 +207,8 @@ class GuidanceParams:
     # slopes
     slope_refusal: bool = param(True, doc="refuse candidate sites whose tilt along the sun, estimated from their "
                                           "brightness against the first scan's median (avgs_fsw.core.slope), exceeds "
-                                          "`slope_limit_deg` less `slope_margin_deg`; needs `sun_elevation_deg`")
+                                          "`slope_limit_deg` less `slope_margin_deg`; needs `sun_elevation_deg` "
+                                          "(false: the paper's, which has none)")
     slope_limit_deg: float = param(10.0, unit="deg", min=1.0, max=60.0,
                                    doc="steepest ground to touch down on (the hazard criterion's max_slope_deg)")
     slope_margin_deg: float = param(1.0, unit="deg", min=0.0, max=30.0,

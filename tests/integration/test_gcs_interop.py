@@ -300,7 +300,7 @@ def test_a_signed_ground_station_sets_a_guidance_parameter_through_the_router_fr
                       signing_key=key, gcs_signing_key=gcs_key)
     fsw_port = sim.fsw_transport.local_address[1]  # type: ignore[index]
     fsw = FswLink(f"udpout:127.0.0.1:{fsw_port}", signing_key=key)
-    execu = Executive(fsw, ReplayCameraDriver(), GuidanceParams())
+    execu = Executive(fsw, ReplayCameraDriver(), GuidanceParams(hysteresis_margin=0.0))  # a value the test then changes
     try:
         def state(t_us: int) -> VehicleState:
             return VehicleState(t_us=t_us, pos_ned_m=(0.0, 0.0, -800.0), vel_ned_mps=(0.0, 0.0, 40.0),

@@ -64,6 +64,9 @@ def test_spec_is_checked(kwargs: dict, match: str) -> None:
 
 
 def test_mode_configuration() -> None:
+    from avgs_fsw.core.guidance import GuidanceParams
+    from avgs_fsw.params import from_mapping
+
     spec = CampaignSpec("paper-lab", runs=1, guidance={"guided": {"hysteresis_margin": 0.3}})
     g = fsw_config(spec, "guided", {"activation_alt_m": 900.0}, 1.0, None)["guidance"]
     assert g["hysteresis_margin"] == 0.3 and g["activation_alt_m"] == 900.0
@@ -77,7 +80,8 @@ def test_mode_configuration() -> None:
     with pytest.raises(Exception, match="hazard mask"):
         fsw_config(spec, "oracle", {}, 1.0, None)
     judged = fsw_config(spec, "guided-truth-low", {}, 1.0, Path("/x/unsafe.npz"))
-    assert judged["oracle"]["role"] == "judge" and judged["guidance"]["spot_alt_m"] == g["spot_alt_m"]
+    resolved = from_mapping(GuidanceParams, judged["guidance"])  # guided's footprint-scale stage
+    assert judged["oracle"]["role"] == "judge" and resolved.spot_alt_m == from_mapping(GuidanceParams, g).spot_alt_m
     assert "role" not in orc["oracle"]  # the oracle itself designates
     assert _parse_guidance(["guided.hysteresis_margin=0.2", "guided.steering.max_bias_speed_mps=20"]) == {
         "guided": {"hysteresis_margin": "0.2", "steering": {"max_bias_speed_mps": "20"}}}
@@ -201,10 +205,13 @@ def test_sil_set_guidance_wins_over_the_mode() -> None:
     from sim_bridge.scenario import load_scenario
 
     sc = load_scenario("paper-lab", {"guidance": {"spot_alt_m": "120", "hysteresis_margin": "0.3"}})
-    g = guidance_for_mode(sc, "guided", ["spot_alt_m"])
-    assert float(g["spot_alt_m"]) == 120.0  # given on the command line: over the mode's 200 m
-    assert g["hysteresis_margin"] == 0.1  # only in the scenario table: the mode's setting stands
-    assert guidance_for_mode(sc, "guided")["spot_alt_m"] == 200.0
+    g = guidance_for_mode(sc, "guided-digital", ["spot_alt_m"])
+    assert float(g["spot_alt_m"]) == 120.0  # given on the command line: over the mode's 0 m
+    assert g["hysteresis_margin"] == 0.0  # only in the scenario table: the mode's setting stands
+    assert guidance_for_mode(sc, "guided-digital")["spot_alt_m"] == 0.0
+    # `guided` is the defaults and overrides nothing: the scenario's table tunes it
+    assert {k: float(guidance_for_mode(sc, "guided")[k]) for k in ("spot_alt_m", "hysteresis_margin")} == {
+        "spot_alt_m": 120.0, "hysteresis_margin": 0.3}
     with pytest.raises(UsageError, match="unknown"):
         guidance_for_mode(sc, "nomode")
 

@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from paper_params import paper_digital_params
 
 from avgs_fsw.core.adaptive import fine_candidates, fine_choice
 from avgs_fsw.core.geometry import CameraPose, rays_to_ground
@@ -17,7 +18,7 @@ from avgs_fsw.core.scan import Scan, ScanRequest
 from avgs_fsw.core.scanning import _adaptive_exposure, _scan_problem, adaptive_active
 from avgs_fsw.core.vehicle import VehicleState
 
-ON = GuidanceParams(adaptive_scan=True, point_gimbal=True)
+ON = paper_digital_params(adaptive_scan=True, point_gimbal=True)
 SITES = ((0.0, 0.0), (20.0, 10.0), (-15.0, -25.0))
 
 

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from paper_params import paper_digital_params
 
 from avgs_fsw.core.contour import DescentContour
 from avgs_fsw.core.geometry import (
@@ -45,7 +46,7 @@ from avgs_fsw.params import from_mapping, with_overrides
 
 S = 1_000_000
 CONTOUR = DescentContour()
-PARAMS = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False)
+PARAMS = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False)
 
 
 def vehicle(t_s: float, alt_m: float, *, ne: tuple[float, float] = (0.0, 0.0),
@@ -180,7 +181,7 @@ def test_acquire_to_track_chooses_the_smooth_subframe_and_steers_toward_it() -> 
 
 
 def test_lab_figure_of_merit_and_min_rule() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="lab", rule="min")
+    params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, fom="lab", rule="min")
     s, cmd = tracking(params, smooth=(2, 0))
     assert cmd.chosen_index == (2, 0)
     assert cmd.bias_vel_ne_mps is not None
@@ -192,7 +193,7 @@ def test_row_column_rule_passes_over_a_smooth_cell_in_rough_surroundings() -> No
     rough = {(0, 0): 0.0, (0, 1): 1.0, (0, 2): 0.4, (1, 0): 1.0, (1, 1): 1.0, (1, 2): 0.4,
              (2, 0): 0.4, (2, 1): 0.4, (2, 2): 0.4}
     for rule, want in (("row-column", (2, 2)), ("min", (0, 0))):
-        params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, rule=rule)
+        params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, rule=rule)
         s, cmd = acquired(params=params)
         assert cmd.scan_request is not None
         scan = scan_for(cmd.scan_request, 1, 0.05, fom=rough,
@@ -243,7 +244,7 @@ def test_hysteresis_keeps_the_current_site() -> None:
     # After choosing (0, 2), the next scan has the current site in its (0, 2) subframe.
     # Subframe (1, 1) is a little smoother: margin 0 moves there, margin 0.5 stays.
     for margin, want in ((0.0, (1, 1)), (0.5, (0, 2))):
-        params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, rule="min", hysteresis_margin=margin)
+        params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, rule="min", hysteresis_margin=margin)
         s, cmd1 = tracking(params)
         assert cmd1.scan_request is not None
         scan = scan_for(cmd1.scan_request, 2, 1.05, fom={(0, 2): 0.5, (1, 1): 0.4}, seed=5,
@@ -253,7 +254,7 @@ def test_hysteresis_keeps_the_current_site() -> None:
 
 
 def test_unguided_observes_but_never_steers() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, steer=False)
+    params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, steer=False)
     s, cmd = tracking(params)
     assert cmd.chosen_index == (0, 2) and cmd.foms is not None
     assert cmd.bias_vel_ne_mps is None and cmd.landing_target_ne_m is None
@@ -304,7 +305,7 @@ def test_stale_vehicle_state_never_steers() -> None:
 
 
 def test_fallback_can_send_nothing_instead_of_zero() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fallback_zero_bias=False)
+    params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, fallback_zero_bias=False)
     s, _ = tracking(params)
     s, cmd, _ = run(s, 2.0, None, params=params)
     assert s.mode is Mode.FALLBACK and cmd.bias_vel_ne_mps is None
@@ -473,7 +474,7 @@ def test_landed() -> None:
 
 
 def test_landed_by_altitude_when_configured() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, landed_alt_m=0.2)
+    params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, landed_alt_m=0.2)
     s, _, _ = run(initial_state(), 0.0, vehicle(0.0, 5.0), params=params)
     s, _, _ = run(s, 1.0, vehicle(1.0, 0.1), params=params)
     assert s.mode is Mode.LANDED
@@ -509,7 +510,7 @@ def test_pointing() -> None:
 
 
 def test_point_gimbal_mode_commands_the_gimbal_at_the_next_scan() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, point_gimbal=True)
+    params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, point_gimbal=True)
     veh = vehicle(0.0, 600.0, vel=(20.0, 10.0, 55.0))
     s, cmd, _ = run(initial_state(), 0.0, veh, params=params)
     assert cmd.gimbal_pitch_yaw_deg is not None and cmd.scan_request is not None
@@ -558,7 +559,7 @@ def test_step_is_deterministic() -> None:
 
 def test_placement_lead_places_the_scan_for_the_pose_at_exposure() -> None:
     """With a lead, the first scan is centred on the PIP as seen from where the camera will be."""
-    params = GuidanceParams(placement_lead_s=1.0, response_aware_steering=False)
+    params = paper_digital_params(placement_lead_s=1.0, response_aware_steering=False)
     s, _, _ = run(initial_state(), 0.0, vehicle(0.0, 1001.0), None, params)
     veh = vehicle(1.0, 999.0, ne=(10.0, 20.0), vel=(15.0, -5.0, 55.0))
     s, cmd, _ = run(s, 1.0, veh, None, params)
@@ -637,7 +638,7 @@ def test_place_for_exposure_with_a_pointed_gimbal_takes_up_what_the_gimbal_has_n
     """A pointed gimbal is not pointed again at exposure: the scan is placed for where it looks."""
     from avgs_fsw.core.guidance import place_for_exposure
 
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, point_gimbal=True)
+    params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, point_gimbal=True)
     veh = vehicle(0.0, 600.0, vel=(20.0, 10.0, 55.0))
     s, cmd, _ = run(initial_state(), 0.0, veh, params=params)
     assert cmd.gimbal_pitch_yaw_deg is not None and cmd.scan_request is not None
@@ -657,7 +658,7 @@ def test_response_aware_plan_achieves_the_displacement_through_the_vehicle_lag()
     """Sized for the modelled vehicle, the plan's flown displacement is the one asked for."""
     from avgs_fsw.core.guidance import achieved_displacement
 
-    params = GuidanceParams(placement_lead_s=0.0)
+    params = paper_digital_params(placement_lead_s=0.0)
     assert params.response_aware_steering
     s, cmd0 = acquired(params=params)
     req = cmd0.scan_request
@@ -685,7 +686,7 @@ def test_reachability_passes_over_a_smooth_site_the_vehicle_can_no_longer_reach(
     smooth one east is chosen instead; without reachability the paper's rules take the west one."""
     results = {}
     for reach in (False, True):
-        params = GuidanceParams(placement_lead_s=0.0, rule=rule, reachability=reach)
+        params = paper_digital_params(placement_lead_s=0.0, rule=rule, reachability=reach)
         s, cmd = tracking(params, smooth=(1, 1))
         s = dataclasses.replace(s, bias_est_ne_mps=(0.0, 8.0))  # the vehicle is sliding east
         veh = vehicle(2.0, 110.0, ne=s.site_ne_m or (0.0, 0.0))
@@ -710,7 +711,7 @@ def test_reachable_subframes_against_the_drift() -> None:
     centre is too; high up, with time left, all of them."""
     from avgs_fsw.core.guidance import reachable
 
-    params = GuidanceParams(placement_lead_s=0.0, reachability=True)
+    params = paper_digital_params(placement_lead_s=0.0, reachability=True)
     s, _ = tracking(params, smooth=(1, 1))
     req = s.outstanding
     assert req is not None
@@ -730,7 +731,7 @@ def test_reach_mask_agrees_with_reachable_on_the_subframe_centres() -> None:
     """The many-point reach (16 headings, interpolated) gives the per-centre answers."""
     from avgs_fsw.core.guidance import reach_mask, reachable
 
-    params = GuidanceParams(placement_lead_s=0.0, reachability=True)
+    params = paper_digital_params(placement_lead_s=0.0, reachability=True)
     s, _ = tracking(params, smooth=(1, 1))
     req = s.outstanding
     assert req is not None
@@ -757,8 +758,8 @@ def test_reach_mask_agrees_with_reachable_on_the_subframe_centres() -> None:
 def test_a_divert_budget_refuses_a_site_change_that_would_break_it() -> None:
     """With a budget already spent, a new site is refused (event `budget`) and the site kept."""
     for budget, changes in ((0.0, True), (0.001, False)):
-        params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, rule="min",
-                                scan_placement="centre", divert_budget_kg=budget)
+        params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, rule="min",
+                                      scan_placement="centre", divert_budget_kg=budget)
         s, cmd = tracking(params, smooth=(0, 2))
         first = s.site_ne_m
         req = cmd.scan_request
@@ -775,7 +776,7 @@ def test_a_divert_budget_refuses_a_site_change_that_would_break_it() -> None:
 
 
 def test_the_steering_delta_v_estimate_grows_only_while_the_bias_changes() -> None:
-    params = GuidanceParams(placement_lead_s=0.0)
+    params = paper_digital_params(placement_lead_s=0.0)
     s, _ = tracking(params, smooth=(0, 2))
     spent = s.extra_dv_mps
     assert spent >= 0.0
@@ -821,7 +822,7 @@ def test_divert_weight_prefers_the_nearer_of_two_equal_sites() -> None:
     """A corner a little smoother than an edge wins without a weight; with one, the nearer edge does."""
     picks = {}
     for w in (0.0, 1.0):
-        params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, rule="min", divert_weight=w)
+        params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, rule="min", divert_weight=w)
         s, cmd = acquired(params=params)
         req = cmd.scan_request
         assert req is not None

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from paper_params import paper_digital_params
 
 from avgs_fsw.core.contour import DescentContour
 from avgs_fsw.core.geometry import CameraPose, centered_request, footprint_centers
@@ -28,7 +29,7 @@ from avgs_fsw.params import with_overrides
 
 S = 1_000_000
 CONTOUR = DescentContour()
-PARAMS = GuidanceParams(placement_lead_s=0.0)
+PARAMS = paper_digital_params(placement_lead_s=0.0)
 
 
 def vehicle(t_s: float, alt_m: float, ne: tuple[float, float] = (0.0, 0.0)) -> VehicleState:
@@ -109,7 +110,7 @@ def test_gradient_contrast_ranks_texture_and_ignores_brightness_and_slow_shading
 
 
 def test_gradient_figure_of_merit_in_the_step() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, fom="gradient", rule="min")
+    params = paper_digital_params(placement_lead_s=0.0, fom="gradient", rule="min")
     s, cmd, _ = go(initial_state(), 0.0, vehicle(0.0, 600.0), params=params)
     pose = CameraPose((0.0, 0.0, -600.0), NADIR_NORTH_UP_Q)
     assert cmd.scan_request is not None
@@ -134,7 +135,7 @@ def _track(params: GuidanceParams, first: dict[tuple[int, int], float]) -> tuple
 
 
 def test_first_scan_bound_keeps_later_sites_inside_the_first_footprint() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, rule="min", site_bound="first-scan")
+    params = paper_digital_params(placement_lead_s=0.0, rule="min", site_bound="first-scan")
     s, req = _track(params, {(0, 2): 0.0})  # north-east corner chosen
     assert s.site_bound_ne_m is not None
     n0, n1, e0, e1 = s.site_bound_ne_m
@@ -153,7 +154,7 @@ def test_first_scan_bound_keeps_later_sites_inside_the_first_footprint() -> None
     n, e = s2.site_ne_m  # type: ignore[misc]
     assert n0 <= n <= n1 and e0 <= e <= e1
     # without the bound the outside corner wins
-    free = GuidanceParams(placement_lead_s=0.0, rule="min")
+    free = paper_digital_params(placement_lead_s=0.0, rule="min")
     s, req = _track(free, {(0, 2): 0.0})
     assert s.site_ne_m is not None
     req = centered_request(pose, s.site_ne_m, 0.0, req.half_width_tan, req.request_id, req.grid, req.samples,
@@ -164,7 +165,7 @@ def test_first_scan_bound_keeps_later_sites_inside_the_first_footprint() -> None
 
 
 def test_hold_altitude_keeps_the_site() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, rule="min", hold_alt_m=520.0)
+    params = paper_digital_params(placement_lead_s=0.0, rule="min", hold_alt_m=520.0)
     s, req = _track(params, {(1, 1): 0.0})
     assert s.site_index == (1, 1)
     pose = CameraPose((0.0, 0.0, -550.0), NADIR_NORTH_UP_Q)
@@ -172,7 +173,7 @@ def test_hold_altitude_keeps_the_site() -> None:
     s2, cmd2, _ = go(s, 2.0, vehicle(2.0, 500.0), scan, params=params)  # below 520 m: held
     assert cmd2.chosen_index == (1, 1) and s2.site_ne_m == pytest.approx(s.site_ne_m)
     s3, cmd3, _ = go(s, 2.0, vehicle(2.0, 530.0), scan,
-                     params=GuidanceParams(placement_lead_s=0.0, rule="min", hold_alt_m=520.0))
+                     params=paper_digital_params(placement_lead_s=0.0, rule="min", hold_alt_m=520.0))
     assert cmd3.chosen_index == (2, 2)  # above it: free to move
 
 
@@ -180,7 +181,7 @@ def test_centred_placement_puts_the_site_in_the_middle_of_the_next_scan() -> Non
     from avgs_fsw.core.geometry import ray_to_ground, subframe_centers_tan
 
     for placement, want in (("anchor", (0, 2)), ("centre", (1, 1))):
-        params = GuidanceParams(placement_lead_s=0.0, rule="min", scan_placement=placement)
+        params = paper_digital_params(placement_lead_s=0.0, rule="min", scan_placement=placement)
         s, req = _track(params, {(0, 2): 0.0})
         assert s.site_ne_m is not None and s.outstanding_site_index == want
         pose = CameraPose((0.0, 0.0, -550.0), NADIR_NORTH_UP_Q)
@@ -190,7 +191,7 @@ def test_centred_placement_puts_the_site_in_the_middle_of_the_next_scan() -> Non
 
 
 def test_site_step_limits_the_move_and_a_scan_far_from_the_site_keeps_it() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, rule="min", scan_placement="centre", site_step_max=1.5)
+    params = paper_digital_params(placement_lead_s=0.0, rule="min", scan_placement="centre", site_step_max=1.5)
     s, req = _track(params, {(1, 1): 0.0})  # the site under the vehicle, the next scan centred on it
     site = s.site_ne_m
     assert site is not None
@@ -205,14 +206,14 @@ def test_site_step_limits_the_move_and_a_scan_far_from_the_site_keeps_it() -> No
     assert s3.site_ne_m == pytest.approx(site)
     assert s3.mode is Mode.TRACK and cmd3.scan_request is not None
     # without the limit the far scan moves the site far
-    free = GuidanceParams(placement_lead_s=0.0, rule="min", scan_placement="centre")
+    free = paper_digital_params(placement_lead_s=0.0, rule="min", scan_placement="centre")
     s4, _, _ = go(s, 2.0, vehicle(2.0, 500.0), scan_for(far, 2, 1.05, {(0, 0): 0.0}, pose, seed=3), params=free)
     assert s4.site_ne_m is not None and math.hypot(s4.site_ne_m[0] - site[0], s4.site_ne_m[1] - site[1]) > 200.0
 
 
 def test_low_altitude_figure_of_merit_and_rule_take_over_below_their_altitude() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, fom="gradient", rule="min", low_alt_m=520.0,
-                            fom_low="digital", rule_low="row-column")
+    params = paper_digital_params(placement_lead_s=0.0, fom="gradient", rule="min", low_alt_m=520.0,
+                                  fom_low="digital", rule_low="row-column")
     from avgs_fsw.core.contrast import digital_foms
 
     for alt, kind in ((550.0, "gradient"), (500.0, "digital")):

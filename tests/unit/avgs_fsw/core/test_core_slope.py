@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from paper_params import paper_digital_params
 
 from avgs_fsw.core.geometry import CameraPose, ray_to_ground
 from avgs_fsw.core.guidance import (
@@ -231,8 +232,8 @@ def _first_decision(params: GuidanceParams, sub: np.ndarray, alt_m: float) -> tu
 
 @pytest.mark.parametrize("refusal", [True, False])
 def test_a_smooth_subframe_bright_as_a_slope_facing_the_sun_is_refused(refusal: bool) -> None:
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
-                            samples=(40, 40), slope_refusal=refusal, **SUN)  # type: ignore[arg-type]
+    params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
+                                  samples=(40, 40), slope_refusal=refusal, **SUN)
     # subframe (0, 2) smooth and 1.36 times as bright as the rest: 12.8 deg toward a 30 deg sun;
     # subframe (2, 0) smooth and level, its texture higher
     sub = _mosaic(1, {(20, 100): (0.68, 0.004), (100, 20): (0.5, 0.02)}, 19)
@@ -248,15 +249,15 @@ def test_a_smooth_subframe_bright_as_a_slope_facing_the_sun_is_refused(refusal: 
 
 
 def test_without_the_sun_nothing_is_refused() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
-                            samples=(40, 40))
+    params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
+                                  samples=(40, 40))
     s, cmd, ev = _first_decision(params, _mosaic(1, {(20, 100): (0.68, 0.004), (100, 20): (0.5, 0.02)}, 19), 600.0)
     assert cmd.chosen_index == (0, 2) and not [e for e in ev if e.kind == "slope_refused"]
 
 
 def test_when_every_subframe_reads_steep_none_is_refused() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
-                            samples=(40, 40), **SUN)  # type: ignore[arg-type]
+    params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
+                                  samples=(40, 40), **SUN)
     sub = _mosaic(1, {(20, 100): (0.68, 0.004)}, 19)
     sub[:] = 0.0  # a black scan: no level-ground reference
     sub[0, 2] = 0.68
@@ -266,9 +267,9 @@ def test_when_every_subframe_reads_steep_none_is_refused() -> None:
 
 @pytest.mark.parametrize("refusal", [True, False])
 def test_below_spot_alt_a_bright_smooth_window_is_refused(refusal: bool) -> None:
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
-                            scan_placement="centre", spot_alt_m=100.0, spot_window_m=2.0, samples=(40, 40),
-                            activation_alt_m=1000.0, slope_refusal=refusal, **SUN)  # type: ignore[arg-type]
+    params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
+                                  scan_placement="centre", spot_alt_m=100.0, spot_window_m=2.0, samples=(40, 40),
+                                  activation_alt_m=1000.0, slope_refusal=refusal, **SUN)
     s, cmd, _ = _first_decision(params, _mosaic(1, {}, 1), 60.0)
     req = cmd.scan_request
     assert req is not None
@@ -301,8 +302,8 @@ def test_below_spot_alt_a_bright_smooth_window_is_refused(refusal: bool) -> None
 ])
 def test_with_the_row_column_rule_a_refused_subframe_spoils_nothing_else(
         smooth: dict[tuple[int, int], tuple[float, float]], expect: tuple[int, int]) -> None:
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="digital", rule="row-column",
-                            samples=(40, 40), **SUN)  # type: ignore[arg-type]
+    params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, fom="digital", rule="row-column",
+                                  samples=(40, 40), **SUN)
     s, cmd, ev = _first_decision(params, _mosaic(1, smooth, 19), 600.0)
     assert cmd.chosen_index == expect
     refused = [e for e in ev if e.kind == "slope_refused"]

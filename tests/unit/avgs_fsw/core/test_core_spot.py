@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from paper_params import paper_digital_params
 
 from avgs_fsw.core.geometry import CameraPose, ray_to_ground, rays_to_ground
 from avgs_fsw.core.guidance import GuidanceInputs, GuidanceParams, Mode, initial_state, step
@@ -96,9 +97,9 @@ def _vehicle(t_s: float, alt_m: float) -> VehicleState:
 
 
 def test_below_spot_alt_the_site_is_the_smooth_patch_not_a_subframe_centre() -> None:
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
-                            scan_placement="centre", spot_alt_m=100.0, spot_window_m=2.0,
-                            samples=(40, 40), activation_alt_m=1000.0)
+    params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
+                                  scan_placement="centre", spot_alt_m=100.0, spot_window_m=2.0,
+                                  samples=(40, 40), activation_alt_m=1000.0)
     s, cmd, _ = step(initial_state(), GuidanceInputs(0, _vehicle(0.0, 60.0), None), params)
     req = cmd.scan_request
     assert req is not None and s.mode is Mode.ACQUIRE
@@ -130,9 +131,9 @@ def test_below_spot_alt_the_site_is_the_smooth_patch_not_a_subframe_centre() -> 
 
 @pytest.mark.parametrize("hold_alt_m", [0.0, 59.5])
 def test_below_the_hold_altitude_the_spot_stage_keeps_the_site(hold_alt_m: float) -> None:
-    params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
-                            scan_placement="centre", spot_alt_m=100.0, spot_window_m=2.0, hold_alt_m=hold_alt_m,
-                            samples=(40, 40), activation_alt_m=1000.0)
+    params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
+                                  scan_placement="centre", spot_alt_m=100.0, spot_window_m=2.0, hold_alt_m=hold_alt_m,
+                                  samples=(40, 40), activation_alt_m=1000.0)
     pose = CameraPose((0.0, 0.0, -60.0), NADIR_NORTH_UP_Q)
     s, cmd, _ = step(initial_state(), GuidanceInputs(0, _vehicle(0.0, 60.0), None), params)
     assert cmd.scan_request is not None
@@ -152,8 +153,8 @@ class FirstDecision:
     """The first decision over one 3 x 3 scan of 40 x 40 samples, from 600 m straight down."""
 
     def __init__(self, sub: np.ndarray, **guidance: float) -> None:
-        params = GuidanceParams(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
-                                scan_placement="centre", samples=(40, 40), activation_alt_m=1000.0, **guidance)
+        params = paper_digital_params(placement_lead_s=0.0, response_aware_steering=False, fom="gradient", rule="min",
+                                      scan_placement="centre", samples=(40, 40), activation_alt_m=1000.0, **guidance)
         s, cmd, _ = step(initial_state(), GuidanceInputs(0, _vehicle(0.0, 600.0), None), params)
         assert cmd.scan_request is not None
         self.request = req = cmd.scan_request
@@ -271,8 +272,8 @@ def test_the_spot_choice_keeps_to_the_site_bound(bounded: bool) -> None:
     from avgs_fsw.core.impact import ImpactPrediction
     from avgs_fsw.core.site import _spot_choice
 
-    params = GuidanceParams(fom="gradient", rule="min", spot_alt_m=100.0, spot_window_m=2.0, samples=(40, 40),
-                            site_bound="first-scan" if bounded else "none")
+    params = paper_digital_params(fom="gradient", rule="min", spot_alt_m=100.0, spot_window_m=2.0, samples=(40, 40),
+                                  site_bound="first-scan" if bounded else "none")
     pose = CameraPose((0.0, 0.0, -60.0), NADIR_NORTH_UP_Q)
     req = request(half=0.1)
     scan = Scan(req, 1, 0, rough_scan((75, 30), 9, seed=4), pose.pos_ned_m, pose.q_wxyz)
@@ -397,7 +398,7 @@ def test_a_judge_of_the_ground_replaces_the_image_in_the_spot_choice() -> None:
     from avgs_fsw.core.impact import ImpactPrediction
     from avgs_fsw.core.site import _spot_choice
 
-    params = GuidanceParams(fom="gradient", rule="min", spot_alt_m=100.0, spot_window_m=2.0, samples=(40, 40))
+    params = paper_digital_params(fom="gradient", rule="min", spot_alt_m=100.0, spot_window_m=2.0, samples=(40, 40))
     pose = CameraPose((0.0, 0.0, -60.0), NADIR_NORTH_UP_Q)
     scan = Scan(request(half=0.1), 1, 0, rough_scan((75, 30), 9, seed=4), pose.pos_ned_m, pose.q_wxyz)
     disc = ray_to_ground(pose, -0.1 + 0.2 * 30.5 / 120, -0.1 + 0.2 * 75.5 / 120, 0.0)

@@ -75,6 +75,8 @@ def test_a_set_inside_the_limits_makes_a_new_object_and_leaves_the_old_one() -> 
     assert table.set("AVGS_MAX_BIAS", 10.0, in_flight=True).accepted
     assert table.params.steering.max_bias_speed_mps == 10.0
     assert table.set("AVGS_GRID_COLS", 5, in_flight=False).accepted and table.params.grid == (3, 5)
+    # a string with a fixed set of values is set by its index, either way (one of the two is a change)
+    assert table.set("AVGS_RULE", 1, in_flight=False).accepted and table.params.rule == "row-column"
     assert table.set("AVGS_RULE", 0, in_flight=False).accepted and table.params.rule == "min"
 
 
