@@ -198,6 +198,8 @@ class Executive:
             link.want_every_state = True  # the filter needs every fix, not only the boundaries'
         self._incomplete_since: tuple[int, float] | None = None
         self._repeats_seen = link.position_repeats
+        self._gimbal_heard = False
+        self._fixed_camera: tuple[GuidanceParams, GuidanceParams] | None = None
         self._answer: tuple[int, int, Commands] | None = None
         self._reanswered = 0
         # The guidance parameters are served over MAVLink; accepted sets apply from the next cycle.
@@ -342,6 +344,27 @@ class Executive:
 
     # -- one cycle --------------------------------------------------------------
 
+    def _cycle_params(self, t_us: int, vehicle: VehicleState | None) -> GuidanceParams:
+        """The guidance settings for this cycle: `point_gimbal` only once the vehicle has reported a gimbal.
+
+        A vehicle whose state never carried a gimbal attitude has a body-fixed camera, as far as the
+        flight software can tell: pointing commands would go nowhere and the scans would be mapped for a
+        pointing the camera never took. Until a gimbal is heard its scans are placed electronically
+        (`point_gimbal` off), and that is said once. Once heard, a gimbal stays pointed.
+        """
+        g = self.guidance
+        if vehicle is not None and vehicle.gimbal_q_wxyz is not None:
+            self._gimbal_heard = True
+        if not g.point_gimbal or self._gimbal_heard or vehicle is None:
+            return g
+        if self._fixed_camera is None or self._fixed_camera[0] is not g:
+            if self._fixed_camera is None:
+                self._say(Event(t_us, "gimbal", "no gimbal attitude from the vehicle: the camera is flown as "
+                                                "body-fixed, scans placed electronically", {}),
+                          severity=Severity.WARNING)
+            self._fixed_camera = (g, dc_replace(g, point_gimbal=False))
+        return self._fixed_camera[1]
+
     def _cycle(self, t_us: int, overrun_cycles: int) -> None:
         k = t_us // self._cycle_us
         if overrun_cycles:
@@ -355,10 +378,11 @@ class Executive:
         if self._outstanding is None and self.state.outstanding is not None and self._link_was_lost:
             self._outstanding = self.state.outstanding  # back from a lost link: the request still wanted
         self._link_was_lost = False
+        latest = self.link.latest_state()
+        guidance = self._cycle_params(t_us, latest)
         if self._outstanding is not None:
             # Place the scan again for the pose the camera has at this instant (its exposure).
-            self.state, request, placed = place_for_exposure(self.state, self.link.latest_state(), t_us,
-                                                             self.guidance)
+            self.state, request, placed = place_for_exposure(self.state, latest, t_us, guidance)
             for ev in placed:
                 self._say(ev)
             self._outstanding = request
@@ -383,13 +407,13 @@ class Executive:
         if vehicle is not None and oldest_us is not None and oldest_us < vehicle.t_us:
             vehicle = dc_replace(vehicle, oldest_part_t_us=oldest_us)  # a part kept from an earlier set: as old
         if scan is not None and vehicle is not None:
-            scan = pose_at_exposure(scan, vehicle, self.guidance)
+            scan = pose_at_exposure(scan, vehicle, guidance)
         designated = None
         if self.designator is not None:
-            designated = self.designator.designate(self._last_pip, self._last_t_go_s, self.guidance.contour,
-                                                   self.guidance.steering)
+            designated = self.designator.designate(self._last_pip, self._last_t_go_s, guidance.contour,
+                                                   guidance.steering)
         self.state, cmds, events = step(self.state, GuidanceInputs(t_us, vehicle, scan, designated, self._judge),
-                                        self.guidance)
+                                        guidance)
         self.link.set_guidance_mode(avgs_mode(self.state.mode))
         if cmds.pip_ne_m is not None:
             self._last_pip, self._last_t_go_s = cmds.pip_ne_m, cmds.time_to_go_s

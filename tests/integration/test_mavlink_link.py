@@ -754,3 +754,45 @@ def test_a_request_the_camera_can_never_serve_is_a_missing_scan_not_a_crash(tmp_
     finally:
         camera.close()
         _close_all(fsw, sim)
+
+
+@pytest.mark.parametrize("gimbal", [True, False])
+def test_a_vehicle_that_reports_no_gimbal_is_flown_as_a_fixed_camera(tmp_path: Path, gimbal: bool) -> None:
+    """`guided` points a gimbal at each scan (the default), but only one the vehicle reports: a vehicle whose
+    state carries no gimbal attitude gets no gimbal command, its scans are placed electronically for the
+    body-fixed camera, and the flight software says so once."""
+    import cv2
+    import numpy as np
+
+    from avgs_fsw.camera.replay import ReplayCameraDriver, ReplayOptions
+    from avgs_fsw.core.guidance import GuidanceParams
+    from avgs_fsw.executive import Executive
+
+    cv2.imwrite(str(tmp_path / "frame.png"), np.full((300, 300), 128, np.uint8))
+    camera = ReplayCameraDriver(ReplayOptions(path=str(tmp_path), match="order"))
+    camera.open()
+    sim, fsw = _pair()
+    try:
+        said: list[str] = []
+        ex = Executive(fsw, camera, GuidanceParams(activation_alt_m=1000.0))
+        assert ex.guidance.point_gimbal
+        ex._say = lambda ev, severity=None: said.append(f"{ev.kind}: {ev.text}")  # type: ignore[method-assign]
+        for k in range(1, 4):
+            state = _state(k * 1_000_000, pos_ned_m=(0.0, 0.0, -800.0), vel_ned_mps=(0.0, 0.0, 40.0),
+                           att_q_wxyz=(1.0, 0.0, 0.0, 0.0), alt_agl_m=800.0,
+                           **({} if gimbal else {"gimbal_q_wxyz": None}))
+            assert sim.publish_state(state, force=True)
+            _fsw_wait_state(fsw, state.t_us)
+            ex._cycle(state.t_us, 0)
+            _until(lambda: sim.pump(0.02) is not None and (not gimbal or sim.commands.gimbal is not None))
+        assert ex.stats.cycles == 3 and ex.state.outstanding is not None  # it scans either way
+        if gimbal:
+            assert sim.commands.gimbal is not None  # pointed at the scan
+            assert not any(t.startswith("gimbal:") for t in said)
+        else:
+            sim.pump(0.2)
+            assert sim.commands.gimbal is None  # nothing to point
+            assert sum(t.startswith("gimbal: no gimbal attitude") for t in said) == 1, said
+    finally:
+        camera.close()
+        _close_all(fsw, sim)
