@@ -1,8 +1,12 @@
-"""Camera benchmarks: one 3 x 3 scan of 100 x 100 subframes on a 4600 x 4600 surface, and the pyramid build.
+"""Camera benchmarks: one 3 x 3 scan of 100 x 100 subframes on a 4600 x 4600 surface, the nominal
+scan of a paper-lab landing, and the pyramid build.
 
-The surface is synthetic (random texture on smooth relief, 0.1 m grid) so the
-measurement depends on the camera alone. The radiance pyramid is built once
-before the scans are timed, as the simulator does once per surface and sun.
+The surface of `camera.scan` is synthetic (random texture on smooth relief, 0.1 m grid) so the
+measurement depends on the camera alone. `camera.scan.paper-lab` takes the nominal scan (3 x 3
+subframes of 100 x 100 samples over a 20 degree field, `take_scan` as the simulator calls it,
+with a fresh exposure's noise) over the paper-lab surface at the altitudes a landing scans from.
+The radiance pyramid is built once before the scans are timed, as the simulator does once per
+surface and sun.
 """
 
 from __future__ import annotations
@@ -84,6 +88,42 @@ def run_scans(repeats: int, n: int = GRID_N, warmup: int = 3) -> Mapping[str, Se
     return out
 
 
+NOMINAL_SCENARIO = "paper-lab"
+NOMINAL_ALTS_M = (900.0, 600.0, 300.0, 100.0, 30.0)
+NOMINAL_BUDGET_MS = 2.0
+
+
+def run_nominal(repeats: int, scenario: str = NOMINAL_SCENARIO, warmup: int = 3) -> Mapping[str, Sequence[float]]:
+    """Milliseconds per nominal scan: for each repeat a random point of the central half of the
+    scenario's surface (seed 1), one nadir scan from each of `NOMINAL_ALTS_M` over it."""
+    from avgs_fsw.core.geometry import CameraPose, centered_request, half_width_tan_for
+    from avgs_fsw.core.rotation import NADIR_NORTH_UP_Q
+    from sim_bridge.app import build_scene
+    from sim_bridge.camera import take_scan
+    from sim_bridge.scenario import load_scenario
+
+    sc = load_scenario(scenario)
+    scene = build_scene(sc, 1)
+    surf = scene.surface
+    half_m = (min(surf.shape) - 1) * surf.spacing_m / 4.0
+    cen = surf.center_ne_m
+    rng = np.random.default_rng(7)
+    hw = half_width_tan_for(20.0)
+    samples: list[float] = []
+    for k in range(warmup + repeats):
+        p = (cen[0] + rng.uniform(-half_m, half_m), cen[1] + rng.uniform(-half_m, half_m))
+        gz = -float(surf.height_at(*p))
+        for alt in NOMINAL_ALTS_M:
+            pos = (p[0], p[1], gz - alt)
+            req = centered_request(CameraPose(pos, NADIR_NORTH_UP_Q), p, gz, hw, k, (3, 3), (100, 100))
+            noise = np.random.default_rng([k, int(alt)])
+            t0 = time.perf_counter()
+            take_scan(req, pos, NADIR_NORTH_UP_Q, scene, sc.camera, noise, frame_counter=k, t_exposure_us=0)
+            if k >= warmup:
+                samples.append((time.perf_counter() - t0) * 1e3)
+    return {"nominal_scan_ms": samples}
+
+
 def run_pyramid(repeats: int, n: int = GRID_N) -> Mapping[str, Sequence[float]]:
     """Seconds to build the radiance and height pyramids of an n x n surface."""
     surface, radiance = synthetic_surface(n)
@@ -102,6 +142,14 @@ BENCHMARKS = [
         units={name: "ms" for name in [s[0] for s in SCENARIOS] + ["scan_all_ms"]},
         targets={name: Target(SCAN_BUDGET_MS) for name in [s[0] for s in SCENARIOS] + ["scan_all_ms"]},
         default_repeats=50,
+        group="camera",
+    ),
+    Benchmark(
+        "camera.scan.paper-lab",
+        run_nominal,
+        units={"nominal_scan_ms": "ms"},
+        targets={"nominal_scan_ms": Target(NOMINAL_BUDGET_MS)},
+        default_repeats=40,
         group="camera",
     ),
     Benchmark(

@@ -75,23 +75,24 @@ def _check_raster(r: Raster, params: CameraParams) -> str | None:
     return None
 
 
-def _check_format(req: ScanRequest, params: CameraParams) -> str | None:
+def _check_format(req: ScanRequest, params: CameraParams) -> tuple[str | None, float]:
+    """Why the request cannot be taken (None: it can), and its exposure time (NaN if not worked out)."""
     n = 1 + len(req.extra_rasters)
     if n > params.max_rasters:
-        return f"{n} rasters exceed max_rasters {params.max_rasters}"
+        return f"{n} rasters exceed max_rasters {params.max_rasters}", math.nan
     total = 0
     for k, r in enumerate(req.rasters):
         bad = _check_raster(r, params)
         if bad is not None:
-            return bad if n == 1 else f"raster {k}: {bad}"
+            return (bad if n == 1 else f"raster {k}: {bad}"), math.nan
         total += r.sample_count
     if total > params.max_scan_samples:
-        return f"scan of {total} samples exceeds max_scan_samples {params.max_scan_samples}"
+        return f"scan of {total} samples exceeds max_scan_samples {params.max_scan_samples}", math.nan
     t = exposure_time_s(req, params)
     if t > params.max_exposure_s:
         return (f"exposure of {t:.4g} s ({n} raster{'s' if n > 1 else ''}, {total} samples at "
-                f"{params.pixel_clock_hz:g} Hz) exceeds max_exposure_s {params.max_exposure_s:g}")
-    return None
+                f"{params.pixel_clock_hz:g} Hz) exceeds max_exposure_s {params.max_exposure_s:g}"), t
+    return None, t
 
 
 def raster_time_s(raster: Raster, params: CameraParams) -> float:
@@ -160,7 +161,7 @@ def _place_raster(r: Raster, params: CameraParams, where: str) -> tuple[Raster, 
 
 def place_scan(request: ScanRequest, params: CameraParams) -> ScanPlacement:
     """The scan the camera will take for `request`, each raster clipped into the TFV (or ScanRefused)."""
-    bad = _check_format(request, params)
+    bad, t_exp = _check_format(request, params)
     if bad is not None:
         raise ScanRefused(f"scan request {request.request_id}: {bad}")
     where = f"scan request {request.request_id}"
@@ -174,7 +175,6 @@ def place_scan(request: ScanRequest, params: CameraParams) -> ScanPlacement:
         flags.append(clipped)
         if reason is not None:
             reasons.append(reason)
-    t_exp = exposure_time_s(request, params)
     if not any(flags):
         return ScanPlacement(request, raster_clipped=tuple(flags), exposure_s=t_exp)
     r0 = placed[0]

@@ -10,6 +10,7 @@ power-of-two r/d, and between two levels by blending them.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass
 
@@ -56,6 +57,8 @@ class RadianceMap:
     height_levels: tuple[F32, ...]
     mean_height_m: float
     build_s: float
+    max_height_m: float = math.nan
+    """The highest grid height (NaN: not known, or the heights hold a NaN); no level is higher."""
 
     @classmethod
     def build(cls, surface: Surface, radiance: npt.ArrayLike) -> RadianceMap:
@@ -75,8 +78,9 @@ class RadianceMap:
         h_levels = build_pyramid(np.asarray(surface.heights_m, dtype=np.float32))
         build_s = time.perf_counter() - t0
         mean_h = float(h_levels[-1].mean())  # a first guess of the ground plane only
+        max_h = float(h_levels[0].max())
         log.debug("radiance map %s: %d levels in %.3f s", surface.shape, len(rad_levels), build_s)
-        return cls(surface, rad_levels, h_levels, mean_h, build_s)
+        return cls(surface, rad_levels, h_levels, mean_h, build_s, max_h)
 
     @property
     def n_levels(self) -> int:

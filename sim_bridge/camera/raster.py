@@ -26,15 +26,23 @@ def _blank_samples(duration_s: float, pixel_clock_hz: float, what: str) -> int:
     return round(duration_s * pixel_clock_hz)
 
 
-def raster_indices(shape: Sequence[int], pixel_clock_hz: float, *, line_retrace_s: float = 0.0,
-                   subframe_retrace_s: float = 0.0) -> npt.NDArray[np.int64]:
-    """Position in the signal of each sample of a (rows, cols, lines, elements) scan."""
+def _layout(shape: Sequence[int], pixel_clock_hz: float, line_retrace_s: float,
+            subframe_retrace_s: float) -> tuple[int, int, int, int, int, int]:
+    """(rows, cols, lines, elements, blank samples between lines, signal samples per subframe)."""
     if len(shape) != 4 or min(shape) < 1:
         raise SimError(f"scan shape must be (rows, cols, lines, elements) > 0, got {tuple(shape)}")
     rows, cols, lines, elements = (int(n) for n in shape)
     n_line = _blank_samples(line_retrace_s, pixel_clock_hz, "line_retrace_s")
     n_sub = _blank_samples(subframe_retrace_s, pixel_clock_hz, "subframe_retrace_s")
     per_sub = lines * elements + (lines - 1) * n_line + n_sub
+    return rows, cols, lines, elements, n_line, per_sub
+
+
+def raster_indices(shape: Sequence[int], pixel_clock_hz: float, *, line_retrace_s: float = 0.0,
+                   subframe_retrace_s: float = 0.0) -> npt.NDArray[np.int64]:
+    """Position in the signal of each sample of a (rows, cols, lines, elements) scan."""
+    rows, cols, lines, elements, n_line, per_sub = _layout(shape, pixel_clock_hz, line_retrace_s,
+                                                           subframe_retrace_s)
     sub = np.arange(rows * cols, dtype=np.int64).reshape(rows, cols, 1, 1) * per_sub
     line = np.arange(lines, dtype=np.int64).reshape(1, 1, lines, 1) * (elements + n_line)
     elem = np.arange(elements, dtype=np.int64).reshape(1, 1, 1, elements)
@@ -43,10 +51,12 @@ def raster_indices(shape: Sequence[int], pixel_clock_hz: float, *, line_retrace_
 
 def raster_length(shape: Sequence[int], pixel_clock_hz: float, *, line_retrace_s: float = 0.0,
                   subframe_retrace_s: float = 0.0) -> int:
-    """Number of pixel-clock periods the scan takes, retraces included (none after the last)."""
-    idx = raster_indices(shape, pixel_clock_hz, line_retrace_s=line_retrace_s,
-                         subframe_retrace_s=subframe_retrace_s)
-    return int(idx[-1, -1, -1, -1]) + 1
+    """Number of pixel-clock periods the scan takes, retraces included (none after the last).
+
+    The last sample's place in `raster_indices` plus one, worked out without the index array."""
+    rows, cols, lines, elements, n_line, per_sub = _layout(shape, pixel_clock_hz, line_retrace_s,
+                                                           subframe_retrace_s)
+    return (rows * cols - 1) * per_sub + (lines - 1) * (elements + n_line) + elements
 
 
 def raster_signal(subframes: npt.ArrayLike, pixel_clock_hz: float, *, line_retrace_s: float = 0.0,

@@ -28,7 +28,14 @@ from avgs_fsw.core.scan import Raster, Scan, ScanRequest
 from sim_bridge.camera.fov import ScanPlacement, place_scan, raster_start_times_s, sample_tan_axes
 from sim_bridge.camera.params import CameraParams
 from sim_bridge.camera.radiance_map import RadianceMap
-from sim_bridge.camera.sensor import apply_psf, apply_sensor, blur_sigma_samples, psf_margin
+from sim_bridge.camera.sensor import (
+    apply_psf,
+    apply_sensor,
+    blur_sigma_samples,
+    detect,
+    draw_normals,
+    psf_margin,
+)
 from sim_bridge.camera.workspace import Workspace, workspace
 from sim_bridge.errors import SimError
 
@@ -63,6 +70,9 @@ def _pose(camera_pos_ned_m: Sequence[float], camera_q_wxyz: Quat) -> tuple[npt.N
     return p, quat_to_matrix((q[0], q[1], q[2], q[3]))
 
 
+_BORDERS = {"replicate": cv2.BORDER_REPLICATE, "mirror": cv2.BORDER_REFLECT_101}
+
+
 def _sample_level(level: F32, i0: F32, j0: F32, lev: int, border: str, value: float = 0.0, *,
                   ws: Workspace | None = None, out: F32 | None = None) -> F32:
     """Bilinear samples of pyramid `level` (number `lev`) at level-0 fractional indices (i0, j0)."""
@@ -79,10 +89,34 @@ def _sample_level(level: F32, i0: F32, j0: F32, lev: int, border: str, value: fl
         mi += off
         np.multiply(j0, k, out=mj)
         mj += off
-    mode = {"replicate": cv2.BORDER_REPLICATE, "mirror": cv2.BORDER_REFLECT_101}.get(border, cv2.BORDER_CONSTANT)
-    res = cv2.remap(level, mj, mi, interpolation=cv2.INTER_LINEAR, dst=out, borderMode=mode,
-                    borderValue=value)
+    res = cv2.remap(level, mj, mi, interpolation=cv2.INTER_LINEAR, dst=out,
+                    borderMode=_BORDERS.get(border, cv2.BORDER_CONSTANT), borderValue=value)
     return np.asarray(res, dtype=np.float32)
+
+
+def _sample_ij(level: F32, ij: F32, lev: int, border: str, value: float, out: F32 | None,
+               maps: F32 | None) -> F32:
+    """`_sample_level` at the level-0 indices ij = (i, j) (a (2, rows, cols) array), with the level's
+    indices worked out in `maps` (the same shape, or a new array), into `out` (or a new array)."""
+    if lev == 0:
+        mi, mj = ij[0], ij[1]
+    else:
+        maps = np.multiply(ij, np.float32(1.0 / (1 << lev)), out=maps)
+        maps += np.float32(0.5 / (1 << lev) - 0.5)
+        mi, mj = maps[0], maps[1]
+    res = cv2.remap(level, mj, mi, interpolation=cv2.INTER_LINEAR, dst=out,
+                    borderMode=_BORDERS.get(border, cv2.BORDER_CONSTANT), borderValue=value)
+    return np.asarray(res, dtype=np.float32)
+
+
+def _ray_parts(u: npt.NDArray[np.float64], v: npt.NDArray[np.float64], r: npt.NDArray[np.float64]
+               ) -> tuple[F32, F32]:
+    """Row (v) and column (u) parts of the ray directions d = R (u, v, 1), (3, v.size) and (3, u.size):
+    component k of the ray of row a, column b is rows[k, a] + cols[k, b] (float32)."""
+    r32 = r.astype(np.float32)
+    rows = r32[:, 1:2] * v.astype(np.float32)
+    rows += r32[:, 2:3]
+    return rows, r32[:, 0:1] * u.astype(np.float32)
 
 
 class _Rays:
@@ -92,61 +126,58 @@ class _Rays:
                  r: npt.NDArray[np.float64], scene: RadianceMap, ws: Workspace | None = None) -> None:
         s = scene.surface
         f = np.float32
-        u32, v32 = u.astype(np.float32), v.astype(np.float32)
-        shape = (v.size, u.size)
-
-        def buf(name: str) -> F32 | None:
-            return ws.array(name, shape) if ws is not None else None
-
+        row, col = _ray_parts(u, v, r)
+        shape = (3, v.size, u.size)
         # Ray direction (unnormalised) d = R (u, v, 1), per component, as outer sums over rows and columns.
-        d_n = np.add.outer(f(r[0, 1]) * v32 + f(r[0, 2]), f(r[0, 0]) * u32, out=buf("ray_n"))
-        d_e = np.add.outer(f(r[1, 1]) * v32 + f(r[1, 2]), f(r[1, 0]) * u32, out=buf("ray_e"))
-        row_d, col_d = f(r[2, 1]) * v32 + f(r[2, 2]), f(r[2, 0]) * u32
-        d_d = np.add.outer(row_d, col_d, out=buf("ray_d"))
+        d = ws.array("rays", shape) if ws is not None else np.empty(shape, np.float32)
+        for k in range(3):
+            np.add.outer(row[k], col[k], out=d[k])
+        d_d = d[2]
         self.valid: npt.NDArray[np.bool_] | None = None
         # The least outer sum is the float32 sum of the least row and column parts (rounding is
         # monotonic), so d_d.min() needs no pass over the mosaic.
-        if not float(row_d.min() + col_d.min()) > _MIN_DD:
+        if not float(row[2].min() + col[2].min()) > _MIN_DD:
             self.valid = d_d > _MIN_DD
             d_d[~self.valid] = 1.0
         np.divide(f(1.0 / s.spacing_m), d_d, out=d_d)
-        d_n *= d_d
-        d_e *= d_d
-        self.a_n, self.a_e = d_n, d_e
+        a = d[:2]
+        a *= d_d
+        self.a = a  # (north, east) grid-index offsets per metre of depth, (2, rows, columns)
+        self.a_n, self.a_e = a[0], a[1]
         self.p_i = f((p[0] - s.origin_ne_m[0]) / s.spacing_m)
         self.p_j = f((p[1] - s.origin_ne_m[1]) / s.spacing_m)
+        self.p_ij = np.array([self.p_i, self.p_j], np.float32).reshape(2, 1, 1)
         self.p_d = float(p[2])
 
-    def at_heights(self, h: F32 | float, out: tuple[F32, F32] | None = None,
-                   consume: bool = False) -> tuple[F32, F32]:
+    def at_heights(self, h: F32 | float, out: F32 | None = None, consume: bool = False,
+                   h_max: float = math.nan) -> tuple[F32, F32]:
         """Grid indices (i, j) where each ray meets the level z_ned = -h (h per ray or one value).
 
         Rays that do not reach that level in front of the camera get a far-off index.
-        `out` receives the result; `consume=True` lets an array `h` be overwritten.
+        `out` (a (2, rows, columns) array) receives (i, j); `consume=True` lets an array `h` be
+        overwritten. `h_max`: no h is above it (bar rounding), so a camera well above it needs
+        no look for rays that do not reach their level.
         """
-        i, j = out if out is not None else (np.empty_like(self.a_n), np.empty_like(self.a_e))
+        ij = out if out is not None else np.empty(self.a.shape, np.float32)
         bad: npt.NDArray[np.bool_] | None = None
         if isinstance(h, np.ndarray):
             depth = h if consume else h.copy()
             np.subtract(np.float32(-self.p_d), depth, out=depth)  # depth below the camera, m
-            np.multiply(depth, self.a_n, out=i)
-            np.multiply(depth, self.a_e, out=j)
-            if not float(depth.min()) > 0.0:
+            np.multiply(depth, self.a, out=ij)
+            clear_m = -self.p_d - h_max  # NaN (not known) is not clear
+            if not clear_m > 1.0 + 1e-5 * (abs(h_max) + abs(self.p_d)) and not float(depth.min()) > 0.0:
                 bad = depth <= 0.0
         else:
             d = np.float32(-self.p_d - h)
-            np.multiply(self.a_n, d, out=i)
-            np.multiply(self.a_e, d, out=j)
+            np.multiply(self.a, d, out=ij)
             if not d > 0.0:
-                bad = np.full(i.shape, True)
-        i += self.p_i
-        j += self.p_j
+                bad = np.full(ij.shape[1:], True)
+        ij += self.p_ij
         if self.valid is not None:
             bad = ~self.valid if bad is None else (bad | ~self.valid)
         if bad is not None:
-            i[bad] = _OFF
-            j[bad] = _OFF
-        return i, j
+            ij[:, bad] = _OFF
+        return ij[0], ij[1]
 
 
 _PLANE = 5  # the ground plane is the mean height under this many rays per axis across the scan
@@ -175,8 +206,14 @@ class _Probes:
 
     def plane(self, h: float) -> tuple[F32, F32]:
         """Grid indices of the plane rays on the level z_ned = -h."""
-        i, j = self.rays.at_heights(h)
-        return i[:_PLANE, :_PLANE], j[:_PLANE, :_PLANE]
+        ij = self.plane_ij(h)
+        return ij[0], ij[1]
+
+    def plane_ij(self, h: float) -> F32:
+        """`plane` as one (2, _PLANE, _PLANE) array."""
+        ij = np.empty(self.rays.a.shape, np.float32)
+        self.rays.at_heights(h, out=ij)
+        return ij[:, :_PLANE, :_PLANE]
 
     def footprint(self, h: float) -> tuple[tuple[F32, F32], tuple[F32, F32], tuple[F32, F32]]:
         """Grid indices on the level z_ned = -h of the coarse points and of their steps along u and v."""
@@ -191,15 +228,17 @@ def _ground_plane_height(probes: _Probes, scene: RadianceMap) -> float:
     """Mean ground height under a 5 x 5 set of rays across the scan, from a coarse pyramid level."""
     h0 = scene.mean_height_m
     n = scene.surface.shape
+    lim = np.array(n, np.float32).reshape(2, 1, 1)
     for _ in range(2):
-        i, j = probes.plane(h0)
-        ok = (i > -1.0) & (j > -1.0) & (i < n[0]) & (j < n[1])
-        i_ok, j_ok = i[ok], j[ok]
-        if not i_ok.size:
+        ij = probes.plane_ij(h0)
+        ok = np.logical_and.reduce((ij > -1.0) & (ij < lim), axis=0)  # -1 < i < n[0] and -1 < j < n[1]
+        ij_ok = ij[:, ok]
+        if not ij_ok.shape[1]:
             break
-        extent = max(float(_ptp(i_ok)), float(_ptp(j_ok)), 1.0)
+        ptp = np.maximum.reduce(ij_ok, axis=1) - np.minimum.reduce(ij_ok, axis=1)  # float32, as np.ptp
+        extent = max(float(ptp[0]), float(ptp[1]), 1.0)
         lev = int(min(max(math.floor(math.log2(extent / 5.0)), 0), len(scene.height_levels) - 1))
-        h = _sample_level(scene.height_levels[lev], i, j, lev, "replicate")
+        h = _sample_ij(scene.height_levels[lev], ij, lev, "replicate", 0.0, None, None)
         h0 = float(h[ok].mean())
     return h0
 
@@ -227,11 +266,6 @@ def _footprint_lod(u: npt.NDArray[np.float64], v: npt.NDArray[np.float64], probe
         dst = ws.array("lod", (nv, nu)) if ws is not None else None
         lod = np.asarray(cv2.resize(lod, (nu, nv), dst=dst, interpolation=cv2.INTER_LINEAR), dtype=np.float32)
     return lod, foot_m
-
-
-def _ptp(a: F32) -> np.float32:
-    """np.ptp of a float32 array: its largest value less its least, in float32."""
-    return np.maximum.reduce(a) - np.minimum.reduce(a)  # type: ignore[no-any-return]
 
 
 def _median(a: F32) -> float:
@@ -298,14 +332,16 @@ def _render_raster(req: Raster, p: npt.NDArray[np.float64], r: npt.NDArray[np.fl
         lod, foot_m = None, float("nan")
         lod_min = lod_max = 0.0
     # Ray-height intersection: the plane at h0, then fixed-point steps on the height field
-    # (heights averaged to the finest footprint in the scan).
-    i, j = rays.at_heights(h0, out=(ws.array("i", shape), ws.array("j", shape)))
+    # (heights averaged to the finest footprint in the scan). (i, j) and the pyramid level's
+    # indices are (2, rows, columns) arrays.
+    ij, maps = ws.array("ij", (2, *shape)), ws.array("maps", (2, *shape))
+    rays.at_heights(h0, out=ij)
     lev_h = min(max(int(math.floor(lod_min)), 0), n_top)
     h = ws.array("h", shape)
     hborder = "mirror" if params.outside == "mirror" else "replicate"
     for _ in range(params.refine_iterations):
-        _sample_level(scene.height_levels[lev_h], i, j, lev_h, hborder, ws=ws, out=h)
-        rays.at_heights(h, out=(i, j), consume=True)
+        _sample_ij(scene.height_levels[lev_h], ij, lev_h, hborder, 0.0, h, maps)
+        rays.at_heights(h, out=ij, consume=True, h_max=scene.max_height_m)
     # Prefiltered radiance from two neighbouring pyramid levels, the upper one at or above every
     # sample's level: exact trilinear where the scan spans at most one level, otherwise the
     # finer-footprint samples are blurred a little more than they need (never aliased).
@@ -313,16 +349,16 @@ def _render_raster(req: Raster, p: npt.NDArray[np.float64], r: npt.NDArray[np.fl
     rborder = "mirror" if params.outside == "mirror" else "constant"
     image = ws.array("image", shape)
     if lod is None:
-        _sample_level(scene.radiance_levels[0], i, j, 0, rborder, bg, out=image)
+        _sample_ij(scene.radiance_levels[0], ij, 0, rborder, bg, image, maps)
     elif not params.trilinear:
         lev = min(int(math.ceil(lod_max - 0.5)), n_top)
-        _sample_level(scene.radiance_levels[lev], i, j, lev, rborder, bg, ws=ws, out=image)
+        _sample_ij(scene.radiance_levels[lev], ij, lev, rborder, bg, image, maps)
     else:
         hi = min(int(math.ceil(lod_max)), n_top)
         lo = max(hi - 1, 0)
-        _sample_level(scene.radiance_levels[lo], i, j, lo, rborder, bg, ws=ws, out=image)
+        _sample_ij(scene.radiance_levels[lo], ij, lo, rborder, bg, image, maps)
         if hi > lo:
-            upper = _sample_level(scene.radiance_levels[hi], i, j, hi, rborder, bg, ws=ws, out=h)
+            upper = _sample_ij(scene.radiance_levels[hi], ij, hi, rborder, bg, h, maps)
             upper -= image
             w = ws.array("weight", shape)
             np.subtract(lod, np.float32(lo), out=w)
@@ -331,6 +367,7 @@ def _render_raster(req: Raster, p: npt.NDArray[np.float64], r: npt.NDArray[np.fl
             upper *= w
             image += upper
     n = scene.surface.shape
+    i, j = ij[0], ij[1]
     inside = _on_grid(i, j, n)  # the whole mosaic (contiguous, so quicker) on the grid: so is the scan
     if margin:
         i, j = i[margin:-margin, margin:-margin], j[margin:-margin, margin:-margin]
@@ -344,7 +381,12 @@ def _render_raster(req: Raster, p: npt.NDArray[np.float64], r: npt.NDArray[np.fl
                           sigma_y_samples=None if sigma_v == sigma_u else sigma_v)
         image = image[margin:-margin, margin:-margin]
     out_shape = (shape[0] - 2 * margin, shape[1] - 2 * margin)
-    signal = apply_sensor(image, params, rng, out=ws.array("signal", out_shape), ws=ws)
+    signal = ws.array("signal", out_shape)
+    if params.shot_noise == "poisson":
+        signal = apply_sensor(image, params, rng, out=signal, ws=ws)
+    else:
+        z = draw_normals(params, rng, out_shape, out=ws.array("sensor_b", out_shape))
+        detect(image, params, z, signal, ws.array("sensor_a", out_shape), computed=True)
     return signal, _RasterImage(foot_m, lod_min, lod_max, outside_fraction, h0)
 
 

@@ -42,6 +42,14 @@ def normal_table() -> F32:
 _LITTLE_ENDIAN = sys.byteorder == "little"
 
 
+@functools.lru_cache(maxsize=8)
+def zeros(shape: tuple[int, ...]) -> F32:
+    """A read-only float32 array of zeros of `shape`, kept for reuse."""
+    z = np.zeros(shape, np.float32)
+    z.setflags(write=False)
+    return z
+
+
 def uniform_u16(rng: np.random.Generator, shape: tuple[int, ...]) -> npt.NDArray[np.uint16]:
     """`rng.integers(0, 65536, size=shape, dtype=np.uint16)`: the same numbers, the generator left the same.
 
@@ -140,3 +148,49 @@ def apply_sensor(radiance: F32, params: CameraParams, rng: np.random.Generator, 
     if params.saturate:
         np.clip(signal, 0.0, 1.0, out=signal)
     return signal
+
+
+def draw_normals(params: CameraParams, rng: np.random.Generator, shape: tuple[int, ...],
+                 out: F32 | None = None) -> F32 | None:
+    """The standard normal deviates `detect` uses for an image of `shape`, drawn as `apply_sensor`
+    draws them (None where it draws none; Poisson noise is not drawn here)."""
+    if params.shot_noise == "gaussian" or (params.shot_noise == "off" and params.electronic_noise_fs > 0.0):
+        return normal_deviates(rng, shape, out=out)
+    return None
+
+
+def detect(radiance: F32, params: CameraParams, z: F32 | None, signal: F32, scratch: F32, *,
+           computed: bool = False) -> None:
+    """`apply_sensor` without Poisson noise, into `signal`: gain, offset, Gaussian shot and electronic
+    noise (`z`: the standard normal deviates from `draw_normals`) and saturation. `scratch` is an
+    array of the image's shape. Each sample's numbers depend on that sample alone.
+
+    `computed`: the float32 radiance comes out of arithmetic (so holds no signalling NaN), and a
+    gain of 1 with no offset, which gives it back bit for bit, is not applied.
+    """
+    if computed and params.gain == 1.0 and not params.dark_level_fs and radiance.dtype == np.float32:
+        level = radiance
+    else:
+        level = np.multiply(radiance, np.float32(params.gain), out=signal, dtype=np.float32)
+        if params.dark_level_fs:
+            level += np.float32(params.dark_level_fs)
+    e = params.electronic_noise_fs
+    if params.shot_noise == "gaussian" and z is not None:
+        # np.maximum against an array of zeros (not the scalar 0, the same numbers four times slower)
+        sd = np.maximum(level, zeros(level.shape), out=scratch)
+        sd *= np.float32(1.0 / params.full_scale_photoelectrons)
+        if e > 0.0:
+            sd += np.float32(e * e)
+        if sd.ndim == 2 and sd.flags.c_contiguous:
+            cv2.sqrt(sd, dst=sd)  # the IEEE square root, as np.sqrt's, in less time
+        else:
+            np.sqrt(sd, out=sd)
+        sd *= z
+        np.add(level, sd, out=signal)
+    elif e > 0.0 and z is not None:
+        ez = np.multiply(z, np.float32(e), out=scratch)
+        np.add(level, ez, out=signal)
+    elif level is not signal:
+        np.copyto(signal, level)
+    if params.saturate:
+        np.clip(signal, 0.0, 1.0, out=signal)
