@@ -32,7 +32,7 @@ def _as_fom(fom: npt.ArrayLike) -> npt.NDArray[np.float64]:
     if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
         raise InputError(f"figures of merit of type {arr.dtype}: need real numbers")
     values = arr.astype(np.float64, copy=False)
-    if np.any(np.isnan(values)):
+    if np.isnan(values).any():
         raise InputError("figures of merit hold NaN")
     return values
 
@@ -73,7 +73,7 @@ def row_column_scores(fom: npt.ArrayLike) -> tuple[npt.NDArray[np.float64], npt.
 def choose_row_column(fom: npt.ArrayLike) -> tuple[int, int]:
     """(row, col): the lowest-sum row and the lowest-sum column, each tie to the centre, then lowest."""
     row_sums, col_sums = row_column_scores(fom)
-    if np.any(np.isnan(row_sums)) or np.any(np.isnan(col_sums)):
+    if np.isnan(row_sums).any() or np.isnan(col_sums).any():
         raise InputError("figures of merit mix +inf and -inf")
     return _best_1d(row_sums), _best_1d(col_sums)
 

@@ -26,13 +26,14 @@ def _as_samples(a: npt.ArrayLike, ndim: int, what: str) -> npt.NDArray[np.float6
     if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
         raise InputError(f"{what} of type {arr.dtype}: need real numbers")
     values = arr.astype(np.float64, copy=False)
-    if not np.all(np.isfinite(values)):
+    if not np.isfinite(values).all():
         raise InputError(f"{what} holds NaN or infinite values")
     return values
 
 
-def _abs_dev_sum(values: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-    """Sum of |g - mean g| over the last two axes.
+def _abs_dev_sum(values: npt.NDArray[np.float64] | npt.NDArray[np.float32]) -> npt.NDArray[np.float64]:
+    """Sum of |g - mean g| over the last two axes, in float64 (float32 samples are taken to float64 by the
+    first subtraction: exact, the numbers of a float64 copy).
 
     Deviations are taken after subtracting the first sample: the same value in exact
     arithmetic, less cancellation on a bright, low-contrast subframe, and exactly zero
@@ -40,11 +41,13 @@ def _abs_dev_sum(values: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     """
     # in a work array when the samples are C-ordered (a fresh result would be laid out the same way)
     work = work_f64("contrast.shifted", values.shape) if values.flags.c_contiguous else None
-    shifted = np.subtract(values, values[..., :1, :1], out=work)
-    mean = shifted.mean(axis=(-2, -1), keepdims=True)
+    shifted = np.subtract(values, values[..., :1, :1], out=work, dtype=np.float64)
+    # np.mean and np.sum without their Python layers: the same reductions (mean = sum / count)
+    mean = np.add.reduce(shifted, axis=(-2, -1), keepdims=True)
+    np.true_divide(mean, shifted.shape[-2] * shifted.shape[-1], out=mean)
     np.subtract(shifted, mean, out=shifted)  # in place: one work array, not three
     np.abs(shifted, out=shifted)
-    out: npt.NDArray[np.float64] = shifted.sum(axis=(-2, -1))
+    out: npt.NDArray[np.float64] = np.add.reduce(shifted, axis=(-2, -1))
     return out
 
 
@@ -65,7 +68,13 @@ def digital_foms(subframes: npt.ArrayLike, normalized: bool = True) -> npt.NDArr
     Normalised by default: per-sample values are what telemetry and the command line
     show; the choice is the same either way when every subframe has the same size.
     """
-    values = _as_samples(subframes, 4, "subframes")
+    return _digital_foms(_as_samples(subframes, 4, "subframes"), normalized)
+
+
+def _digital_foms(values: npt.NDArray[np.float64] | npt.NDArray[np.float32],
+                  normalized: bool = True) -> npt.NDArray[np.float64]:
+    """`digital_foms` of samples known good: float64 or float32, (rows, cols, lines, elements), none empty,
+    all finite."""
     total = _abs_dev_sum(values)
     if normalized:
         total = total / float(values.shape[2] * values.shape[3])

@@ -45,8 +45,25 @@ class CameraPose:
             raise InputError(f"camera attitude {self.q_wxyz}: zero quaternion")
 
     def matrix(self) -> Mat3:
-        """Rotation matrix camera -> NED (columns are the camera axes in NED)."""
-        return quat_to_matrix(self.q_wxyz)
+        """Rotation matrix camera -> NED (columns are the camera axes in NED); read-only."""
+        return _rotation(self.q_wxyz)[0]
+
+
+_ROTATIONS: dict[tuple[float, ...], tuple[Mat3, tuple[tuple[float, ...], ...]]] = {}
+"""`quat_to_matrix` of the attitudes seen last (a cycle asks for each several times), with its rows as floats."""
+
+
+def _rotation(q: Quat) -> tuple[Mat3, tuple[tuple[float, ...], ...]]:
+    key = tuple(q)
+    got = _ROTATIONS.get(key)
+    if got is None:
+        if len(_ROTATIONS) >= 32:
+            _ROTATIONS.clear()
+        m = quat_to_matrix(q)
+        m.flags.writeable = False
+        got = (m, tuple(tuple(row) for row in m.tolist()))
+        _ROTATIONS[key] = got
+    return got
 
 
 def _check_request(request: ScanRequest) -> tuple[int, int, float]:
@@ -68,24 +85,29 @@ def half_width_tan_for(sfv_full_deg: float) -> float:
     return math.tan(math.radians(sfv_full_deg) / 2.0)
 
 
+def _offsets(grid: tuple[int, int], half_width_tan: float) -> tuple[list[float], list[float]]:
+    """The subframe centres' offsets along u (per column) and v (per row), on floats: -h + (k + 1/2) 2h / n,
+    as numpy forms them from an arange (the same numbers; a 3 x 3 grid costs less without arrays)."""
+    rows, cols = grid
+    su = 2.0 * half_width_tan / cols
+    sv = 2.0 * half_width_tan / rows
+    return ([-half_width_tan + (j + 0.5) * su for j in range(cols)],
+            [-half_width_tan + (i + 0.5) * sv for i in range(rows)])
+
+
 def subframe_offsets_tan(grid: tuple[int, int], half_width_tan: float) -> npt.NDArray[np.float64]:
     """(rows, cols, 2) offsets (du, dv) of the subframe centres from the scan centre."""
-    rows, cols = grid
-    du = -half_width_tan + (np.arange(cols, dtype=np.float64) + 0.5) * (2.0 * half_width_tan / cols)
-    dv = -half_width_tan + (np.arange(rows, dtype=np.float64) + 0.5) * (2.0 * half_width_tan / rows)
-    out = np.empty((rows, cols, 2), dtype=np.float64)
-    out[..., 0] = du[None, :]
-    out[..., 1] = dv[:, None]
-    return out
+    du, dv = _offsets(grid, half_width_tan)
+    return np.array([[(u, v) for u in du] for v in dv], dtype=np.float64).reshape(len(dv), len(du), 2)
 
 
 def subframe_centers_tan(request: ScanRequest) -> npt.NDArray[np.float64]:
     """(rows, cols, 2) tangent-plane centres (u, v) of the subframes of a scan."""
     rows, cols, h = _check_request(request)
-    out = subframe_offsets_tan((rows, cols), h)
-    out[..., 0] += request.center_tan[0]
-    out[..., 1] += request.center_tan[1]
-    return out
+    du, dv = _offsets((rows, cols), h)
+    cu, cv = request.center_tan
+    us = [u + cu for u in du]
+    return np.array([[(u, v + cv) for u in us] for v in dv], dtype=np.float64).reshape(rows, cols, 2)
 
 
 def subframe_corners_tan(request: ScanRequest) -> npt.NDArray[np.float64]:
@@ -94,11 +116,17 @@ def subframe_corners_tan(request: ScanRequest) -> npt.NDArray[np.float64]:
     Corner order: top-left, top-right, bottom-right, bottom-left (as seen in the image).
     """
     rows, cols, h = _check_request(request)
-    centres = subframe_centers_tan(request)
+    du, dv = _offsets((rows, cols), h)
+    cu, cv = request.center_tan
     hu, hv = h / cols, h / rows
-    signs = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
-    out: npt.NDArray[np.float64] = centres[:, :, None, :] + signs[None, None, :, :] * np.array([hu, hv])
-    return out
+    out = []
+    for v in dv:
+        c_v = v + cv
+        for u in du:
+            c_u = u + cu
+            # centre + sign x half-size, the sign's product exact: c - h is c + (-h)
+            out.append(((c_u + -hu, c_v + -hv), (c_u + hu, c_v + -hv), (c_u + hu, c_v + hv), (c_u + -hu, c_v + hv)))
+    return np.array(out, dtype=np.float64).reshape(rows, cols, 4, 2)
 
 
 def rays_to_ground(pose: CameraPose, uv: npt.ArrayLike, ground_z_ned_m: float) -> npt.NDArray[np.float64]:
@@ -110,6 +138,8 @@ def rays_to_ground(pose: CameraPose, uv: npt.ArrayLike, ground_z_ned_m: float) -
     pts = np.asarray(uv, dtype=np.float64)
     if pts.shape[-1:] != (2,):
         raise InputError(f"tangent-plane points of shape {pts.shape}: need (..., 2)")
+    if pts.size <= _FEW_RAYS:
+        return _few_rays_to_ground(pose, pts, ground_z_ned_m)
     r = pose.matrix()
     px, py, pz = pose.pos_ned_m
     d = pts[..., 0, None] * r[:, 0] + pts[..., 1, None] * r[:, 1] + r[:, 2]
@@ -124,12 +154,59 @@ def rays_to_ground(pose: CameraPose, uv: npt.ArrayLike, ground_z_ned_m: float) -
     return out
 
 
+_FEW_RAYS = 80
+"""Up to this many coordinates `rays_to_ground` works on floats: numpy's calls cost more than the arithmetic."""
+
+
+def _few_rays_to_ground(pose: CameraPose, pts: npt.NDArray[np.float64],
+                        ground_z_ned_m: float) -> npt.NDArray[np.float64]:
+    """`rays_to_ground` point by point on Python floats: the same operations in the same order, the same numbers."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = _rotation(pose.q_wxyz)[1]
+    px, py, pz = pose.pos_ned_m
+    drop = ground_z_ned_m - pz
+    nan = math.nan
+    out: list[float] = []
+    for u, v in pts.reshape(-1, 2).tolist():
+        dz = u * r20 + v * r21 + r22
+        t = drop / dz if abs(dz) > _MIN_DOWN else nan
+        if not (t > 0.0 and math.isfinite(t)):
+            t = nan
+        out.append(px + t * (u * r00 + v * r01 + r02))
+        out.append(py + t * (u * r10 + v * r11 + r12))
+    return np.array(out, dtype=np.float64).reshape(*pts.shape[:-1], 2)
+
+
+def rays_to_ground_grid(pose: CameraPose, u: npt.NDArray[np.float64], v: npt.NDArray[np.float64],
+                        ground_z_ned_m: float) -> npt.NDArray[np.float64]:
+    """`rays_to_ground` of the grid of tangent-plane points (u[j], v[i]): (len(v), len(u), 2), the same numbers.
+
+    Each camera-frame component's products are taken once per column and per row instead of once per
+    point, and the arithmetic runs on whole planes (a point's three components side by side cost an inner
+    loop of three each).
+    """
+    r = pose.matrix()
+    px, py, pz = pose.pos_ned_m
+    uu = np.asarray(u, dtype=np.float64)[None, :]
+    vv = np.asarray(v, dtype=np.float64)[:, None]
+    d0 = uu * r[0, 0] + vv * r[0, 1] + r[0, 2]
+    d1 = uu * r[1, 0] + vv * r[1, 1] + r[1, 2]
+    dz = uu * r[2, 0] + vv * r[2, 1] + r[2, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (ground_z_ned_m - pz) / dz
+    ok = (np.abs(dz) > _MIN_DOWN) & (t > 0.0) & np.isfinite(t)
+    t = np.where(ok, t, np.nan)
+    out = np.empty((*dz.shape, 2), dtype=np.float64)
+    out[..., 0] = px + t * d0
+    out[..., 1] = py + t * d1
+    return out
+
+
 def scan_ground_width_m(pose: CameraPose, request: ScanRequest, ground_z_ned_m: float) -> float | None:
     """Ground distance across the scan's middle line, edge to edge; None if either edge ray misses the ground."""
     h = request.half_width_tan
     cu, cv = request.center_tan
     edges = rays_to_ground(pose, np.array([[cu - h, cv], [cu + h, cv]]), ground_z_ned_m)
-    if not np.all(np.isfinite(edges)):
+    if not np.isfinite(edges).all():
         return None
     return float(np.hypot(*(edges[1] - edges[0])))
 
@@ -147,7 +224,7 @@ def subframe_at_tan(request: ScanRequest, uv: tuple[float, float]) -> tuple[int,
 def ray_to_ground(pose: CameraPose, u: float, v: float, ground_z_ned_m: float) -> tuple[float, float] | None:
     """(north, east) where the ray through (u, v) meets the plane z = ground_z_ned_m, or None."""
     ne = rays_to_ground(pose, (u, v), ground_z_ned_m)
-    if not np.all(np.isfinite(ne)):
+    if not np.isfinite(ne).all():
         return None
     return float(ne[0]), float(ne[1])
 
@@ -155,9 +232,13 @@ def ray_to_ground(pose: CameraPose, u: float, v: float, ground_z_ned_m: float) -
 def ground_to_tan(pose: CameraPose, north_m: float, east_m: float,
                   ground_z_ned_m: float) -> tuple[float, float] | None:
     """Tangent-plane point (u, v) of a ground point, or None if it is not in front of the camera."""
-    w = np.array([north_m, east_m, ground_z_ned_m], dtype=np.float64) - np.asarray(pose.pos_ned_m)
+    px, py, pz = pose.pos_ned_m
+    w = np.array([north_m - px, east_m - py, ground_z_ned_m - pz], dtype=np.float64)
     x, y, z = pose.matrix().T @ w
-    if not z > _MIN_DOWN * max(1.0, float(np.linalg.norm(w))):
+    # in front of the camera beyond a hair of |w|: certain when z clears it for an upper bound of |w| (its sum
+    # of magnitudes, a little more than numpy's norm can round to), else decided on the norm itself
+    bound = (abs(float(w[0])) + abs(float(w[1])) + abs(float(w[2]))) * (1.0 + 1e-9)
+    if not z > _MIN_DOWN * max(1.0, bound) and not z > _MIN_DOWN * max(1.0, float(np.linalg.norm(w))):
         return None
     return float(x / z), float(y / z)
 

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import replace
 
 from avgs_fsw.core.guidance_types import (
     _NO_STATE,
@@ -50,6 +49,7 @@ from avgs_fsw.core.guidance_types import (
 )
 from avgs_fsw.core.impact import ImpactPrediction, bias_free_velocity, predict_impact
 from avgs_fsw.core.planning import (
+    _evolve,
     _steer,
     _track_bias,
     achieved_displacement,
@@ -102,10 +102,9 @@ def _to_mode(s: GuidanceState, mode: Mode, cyc: _Cycle, why: str) -> GuidanceSta
     cyc.event("state", f"{s.mode.value} -> {mode.value}: {why}", old=s.mode.value, new=mode.value,
               reason=why)
     log.info("guidance %s -> %s: %s", s.mode.value, mode.value, why)
-    s = replace(s, mode=mode, mode_since_us=cyc.now_us)
     if mode is not Mode.FALLBACK:
-        s = replace(s, fallback_reason=None)
-    return s
+        return _evolve(s, mode=mode, mode_since_us=cyc.now_us, fallback_reason=None)
+    return _evolve(s, mode=mode, mode_since_us=cyc.now_us)
 
 
 def _fallback(s: GuidanceState, cyc: _Cycle, reason: str, params: GuidanceParams) -> GuidanceState:
@@ -116,17 +115,17 @@ def _fallback(s: GuidanceState, cyc: _Cycle, reason: str, params: GuidanceParams
     and the guidance takes it up again with the first state back.
     """
     if s.mode is not Mode.FALLBACK:
-        s = replace(s, fallbacks=s.fallbacks + 1)
+        s = _evolve(s, fallbacks=s.fallbacks + 1)
     s = _to_mode(s, Mode.FALLBACK, cyc, reason)
     if reason != s.fallback_reason:
         cyc.event("fallback", reason, reason=reason)
     if reason == _NO_STATE:
         cyc.target = None
-        return replace(s, fallback_reason=reason)
+        return _evolve(s, fallback_reason=reason)
     zero = (0.0, 0.0) if params.steer and params.fallback_zero_bias else None
     cyc.bias = zero
     cyc.target = None
-    return replace(s, fallback_reason=reason, plan=None, plan_start_us=None, bias_cmd_ne_mps=zero)
+    return _evolve(s, fallback_reason=reason, plan=None, plan_start_us=None, bias_cmd_ne_mps=zero)
 
 
 def _designated(s: GuidanceState, cyc: _Cycle, site: tuple[float, float], alt: float,
@@ -136,13 +135,13 @@ def _designated(s: GuidanceState, cyc: _Cycle, site: tuple[float, float], alt: f
     if not (math.isfinite(site[0]) and math.isfinite(site[1])):
         return _fallback(s, cyc, "designated site not finite", params)
     new = s.site_ne_m != site
-    s = replace(s, site_ne_m=site, site_index=None, outstanding=None, outstanding_t_us=None,
+    s = _evolve(s, site_ne_m=site, site_index=None, outstanding=None, outstanding_t_us=None,
                 outstanding_site_index=None)
     s = _steer(s, cyc, pred, params)
     if new:
         plan = s.plan
         v0 = plan.v0_ne_mps if plan is not None else (0.0, 0.0)
-        s = replace(s, decisions=s.decisions + 1)
+        s = _evolve(s, decisions=s.decisions + 1)
         cyc.event("decision", f"alt {alt:.0f} m: designated site at N {site[0]:.1f} E {site[1]:.1f}, "
                               f"bias {math.hypot(*v0):.1f} m/s",
                   alt_m=alt, index=None, site_n_m=site[0], site_e_m=site[1], designated=True,
@@ -174,7 +173,7 @@ def _active(s: GuidanceState, cyc: _Cycle, inputs: GuidanceInputs, vehicle: Vehi
     if scan is not None:
         key = (int(scan.request.request_id), int(scan.frame_counter))
         if key != s.last_scan_key:
-            s = replace(s, last_scan_key=key)
+            s = _evolve(s, last_scan_key=key)
             problem = _scan_problem(scan, s, cyc.now_us, params)
             if problem is None:
                 try:
@@ -185,7 +184,7 @@ def _active(s: GuidanceState, cyc: _Cycle, inputs: GuidanceInputs, vehicle: Vehi
                     problem = str(exc)
             cyc.event("scan_rejected", f"scan {key[1]} refused: {problem}", request_id=key[0],
                       frame_counter=key[1], reason=problem)
-            s = replace(s, scans_rejected=s.scans_rejected + 1)
+            s = _evolve(s, scans_rejected=s.scans_rejected + 1)
             answered = s.outstanding is not None and key[0] == s.outstanding.request_id
             s = _fallback(s, cyc, f"bad scan: {problem}", params)
             if answered or s.outstanding is None:
@@ -204,7 +203,7 @@ def _active(s: GuidanceState, cyc: _Cycle, inputs: GuidanceInputs, vehicle: Vehi
     if s.mode is Mode.FALLBACK:
         zero = (0.0, 0.0) if params.steer and params.fallback_zero_bias else None
         cyc.bias = zero
-        return replace(s, bias_cmd_ne_mps=zero)
+        return _evolve(s, bias_cmd_ne_mps=zero)
     if s.mode is Mode.TRACK and s.plan is not None and s.plan_start_us is not None:
         # Waiting for the answer: hold the plan made on the last good scan.
         t = (cyc.now_us - s.plan_start_us) / _US
@@ -214,7 +213,7 @@ def _active(s: GuidanceState, cyc: _Cycle, inputs: GuidanceInputs, vehicle: Vehi
             cyc.bias = bias_at(s.plan, t)
             cyc.decay = decay_at(s.plan, t)
             cyc.target = s.site_ne_m
-            return replace(s, bias_cmd_ne_mps=cyc.bias)
+            return _evolve(s, bias_cmd_ne_mps=cyc.bias)
     return s
 
 
@@ -222,33 +221,34 @@ def step(state: GuidanceState, inputs: GuidanceInputs,
          params: GuidanceParams) -> tuple[GuidanceState, Commands, tuple[Event, ...]]:
     """One guidance cycle at vehicle time `inputs.now_us`: the new state, the commands, the events."""
     cyc = _Cycle(inputs.now_us)
-    s = replace(state, t_us=inputs.now_us, cycles=state.cycles + 1)
-    if s.mode is Mode.LANDED:
-        return s, cyc.commands(), ()
+    if state.mode is Mode.LANDED:
+        return _evolve(state, t_us=inputs.now_us, cycles=state.cycles + 1), cyc.commands(), ()
     vehicle = inputs.vehicle
     stale = _stale_reason(vehicle, inputs.now_us, params)
     if stale is None and vehicle is not None:
-        s = replace(s, last_state_t_us=vehicle.t_us)
+        s = _evolve(state, t_us=inputs.now_us, cycles=state.cycles + 1, last_state_t_us=vehicle.t_us)
         alt = altitude_m(vehicle)
         s = _track_bias(s, inputs.now_us, alt, params, vehicle.vel_ned_mps)
         if s.mode is Mode.FALLBACK and s.fallback_reason == _NO_STATE and s.plan is not None:
             s = _to_mode(s, Mode.TRACK, cyc, "vehicle state back: the plan it flew on is taken up")
         if vehicle.landed or (params.landed_alt_m is not None and alt <= params.landed_alt_m):
             s = _to_mode(s, Mode.LANDED, cyc, "touchdown")
-            s = replace(s, outstanding=None, outstanding_t_us=None, plan=None, plan_start_us=None,
+            s = _evolve(s, outstanding=None, outstanding_t_us=None, plan=None, plan_start_us=None,
                         bias_cmd_ne_mps=None)
             return s, cyc.commands(), tuple(cyc.events)
         if s.mode is not Mode.LOCKED and alt <= params.lock_alt_m:
             s = _to_mode(s, Mode.LOCKED, cyc, f"below the lock altitude ({alt:.1f} m)")
-            s = replace(s, outstanding=None, outstanding_t_us=None, plan=None, plan_start_us=None)
+            s = _evolve(s, outstanding=None, outstanding_t_us=None, plan=None, plan_start_us=None)
         elif s.mode is Mode.STANDBY and alt <= params.activation_alt_m:
             s = _to_mode(s, Mode.ACQUIRE, cyc, f"activation altitude reached ({alt:.0f} m)")
+    else:
+        s = _evolve(state, t_us=inputs.now_us, cycles=state.cycles + 1)
     if s.mode is Mode.STANDBY:
         return s, cyc.commands(), tuple(cyc.events)
     if s.mode is Mode.LOCKED:
         zero = (0.0, 0.0) if params.steer else None
         cyc.bias = zero
-        s = replace(s, bias_cmd_ne_mps=zero)
+        s = _evolve(s, bias_cmd_ne_mps=zero)
         return s, cyc.commands(), tuple(cyc.events)
     if stale is not None or vehicle is None:
         s = _fallback(s, cyc, stale or _NO_STATE, params)

@@ -107,6 +107,53 @@ def throttle_law(contour: DescentContour, accel_min_mps2: float = 0.0,
     return thrust
 
 
+def _rk4_step(contour: DescentContour, accel_min_mps2: float, accel_max_mps2: float,
+              ) -> Callable[[float, float, float, float, float], tuple[float, float, float, float]]:
+    """One RK4 step of the gravity turn, (V, psi, H, R) over dt, with the throttle law written into the
+    derivative: the operations of `throttle_law` in the same order (the same numbers), a call less each."""
+    g = contour.gravity_mps2
+    h_cv = contour.const_velocity_alt_m
+    top = contour.top_speed_mps
+    decel = contour.decel_mps2
+    cs2 = contour.const_speed_mps**2
+    two_decel = 2.0 * decel
+    gain = contour.speed_gain_per_s
+    v_ref_low = min(top, math.sqrt(cs2 + two_decel * 0.0))  # at and below the constant-velocity altitude
+    sqrt, sin, cos = math.sqrt, math.sin, math.cos
+
+    def deriv(v: float, p: float, h: float) -> tuple[float, float, float, float]:
+        c = cos(p)
+        above = h - h_cv
+        if above <= 0.0:
+            v_ref = v_ref_low
+            slope = 0.0
+        else:
+            v_dec = sqrt(cs2 + two_decel * above)
+            v_ref = v_dec if v_dec < top else top  # min(top, v_dec)
+            slope = 0.0 if v_dec >= top else decel / v_dec
+        wanted = -slope * v * c - gain * (v - v_ref)
+        a_t = g * c - wanted
+        a_t = accel_min_mps2 if accel_min_mps2 > a_t else a_t  # max(a_t, min), then min(that, max)
+        a_t = accel_max_mps2 if accel_max_mps2 < a_t else a_t
+        s = sin(p)
+        dpsi = -g * s / v if v > 1e-9 else 0.0
+        return -a_t + g * c, dpsi, -v * c, v * s
+
+    def rk4(v: float, p: float, h: float, r: float, dt: float) -> tuple[float, float, float, float]:
+        k1v, k1p, k1h, k1r = deriv(v, p, h)
+        hdt = 0.5 * dt
+        k2v, k2p, k2h, k2r = deriv(v + hdt * k1v, p + hdt * k1p, h + hdt * k1h)
+        k3v, k3p, k3h, k3r = deriv(v + hdt * k2v, p + hdt * k2p, h + hdt * k2h)
+        k4v, k4p, k4h, k4r = deriv(v + dt * k3v, p + dt * k3p, h + dt * k3h)
+        w = dt / 6.0
+        return (v + w * (k1v + 2.0 * (k2v + k3v) + k4v),
+                p + w * (k1p + 2.0 * (k2p + k3p) + k4p),
+                h + w * (k1h + 2.0 * (k2h + k3h) + k4h),
+                r + w * (k1r + 2.0 * (k2r + k3r) + k4r))
+
+    return rk4
+
+
 def predict_impact(
     pos_ned_m: tuple[float, float, float],
     vel_ned_mps: tuple[float, float, float],
@@ -159,27 +206,7 @@ def predict_impact(
         return ImpactPrediction((n0, e0), t_go, 0.0, 0.0, heading, speed, path)
 
     g = contour.gravity_mps2
-    thrust = throttle_law(contour, a_min, a_max)
-    sin, cos = math.sin, math.cos
-
-    def deriv(v: float, p: float, h: float) -> tuple[float, float, float, float]:
-        c = cos(p)
-        a_t = thrust(v, c, h)
-        s = sin(p)
-        dpsi = -g * s / v if v > 1e-9 else 0.0
-        return -a_t + g * c, dpsi, -v * c, v * s
-
-    def rk4(v: float, p: float, h: float, r: float, dt: float) -> tuple[float, float, float, float]:
-        k1 = deriv(v, p, h)
-        hdt = 0.5 * dt
-        k2 = deriv(v + hdt * k1[0], p + hdt * k1[1], h + hdt * k1[2])
-        k3 = deriv(v + hdt * k2[0], p + hdt * k2[1], h + hdt * k2[2])
-        k4 = deriv(v + dt * k3[0], p + dt * k3[1], h + dt * k3[2])
-        w = dt / 6.0
-        return (v + w * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
-                p + w * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
-                h + w * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
-                r + w * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]))
+    rk4 = _rk4_step(contour, a_min, a_max)
 
     t, v, p, h, r = 0.0, speed, psi, float(alt_agl_m), 0.0
     samples = [(0.0, n0, e0, h)] if keep_path else []

@@ -180,7 +180,7 @@ def _as_raster_input(a: npt.ArrayLike, what: str) -> npt.NDArray[np.float64]:
     if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
         raise InputError(f"{what} of type {arr.dtype}: need real numbers")
     values = arr.astype(np.float64, copy=False)
-    if not np.all(np.isfinite(values)):
+    if not np.isfinite(values).all():
         raise InputError(f"{what} holds NaN or infinite values")
     return values
 
@@ -221,8 +221,11 @@ def lab_channels(subframes: npt.ArrayLike, params: LabRatingParams | None = None
 
     All subframes are filtered in one vectorised call per filter.
     """
-    p = params or LabRatingParams()
-    values = _as_raster_input(subframes, "subframes")
+    return _lab_channels(_as_raster_input(subframes, "subframes"), params or LabRatingParams())
+
+
+def _lab_channels(values: npt.NDArray[np.float64], p: LabRatingParams) -> npt.NDArray[np.float64]:
+    """`lab_channels` of samples known good (`_as_raster_input`'s checks passed)."""
     lead = values.shape[:-2]
     flat = values.reshape((-1, *values.shape[-2:]))
     sig, mask = _raster(flat, p.retrace_samples)
@@ -278,5 +281,9 @@ def lab_ratings(subframes: npt.ArrayLike, params: LabRatingParams | None = None)
     values = _as_raster_input(subframes, "subframes")
     if values.ndim != 4:
         raise InputError(f"subframes of shape {values.shape}: need rows x cols x lines x elements")
-    p = params or LabRatingParams()
-    return combine_channels(lab_channels(values, p), p)
+    return _lab_ratings(values, params or LabRatingParams())
+
+
+def _lab_ratings(values: npt.NDArray[np.float64], p: LabRatingParams) -> npt.NDArray[np.float64]:
+    """`lab_ratings` of samples known good: float64, (rows, cols, lines, elements), none empty, all finite."""
+    return combine_channels(_lab_channels(values, p), p)

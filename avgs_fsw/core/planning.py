@@ -13,10 +13,13 @@ follows that (`_track_bias`).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
+import operator
 from collections.abc import Sequence
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -33,6 +36,20 @@ from avgs_fsw.core.steering import (
     plan_bias,
     remaining_displacement,
 )
+
+_STATE_FIELDS = tuple(f.name for f in dataclasses.fields(GuidanceState))
+_state_values = operator.attrgetter(*_STATE_FIELDS)
+_STATE_PLAIN = all(f.init for f in dataclasses.fields(GuidanceState))
+
+
+def _evolve(s: GuidanceState, **changes: Any) -> GuidanceState:
+    """`dataclasses.replace(s, **changes)` of a guidance state, the same state, at half the cost: its fields
+    read in one call instead of one by one with their checks (the step makes several a cycle)."""
+    if not _STATE_PLAIN or type(s) is not GuidanceState:
+        return replace(s, **changes)
+    values = dict(zip(_STATE_FIELDS, _state_values(s), strict=True))
+    values.update(changes)
+    return GuidanceState(**values)
 
 
 def achieved_displacement(bias0_ne_mps: tuple[float, float], v0_ne_mps: tuple[float, float],
@@ -174,7 +191,18 @@ def _size_plan(s: GuidanceState, disp: tuple[float, float], pred: ImpactPredicti
 def _drift(s: GuidanceState, pred: ImpactPrediction,
            params: GuidanceParams) -> tuple[tuple[float, float], tuple[float, float]]:
     """What the applied bias still flies with no new plan, and where the vehicle then lands (PIP + that)."""
-    return _drift_from(s.bias_est_ne_mps, pred, params)
+    global _last_drift
+    bias = s.bias_est_ne_mps
+    last = _last_drift
+    if last is not None and last[1] is pred and last[2] is params and last[0] == bias:
+        return last[3]  # asked again in the same cycle: no hashing of the prediction and the parameters
+    got = _drift_from(bias, pred, params)
+    _last_drift = (bias, pred, params, got)
+    return got
+
+
+_last_drift: tuple[tuple[float, float], ImpactPrediction, GuidanceParams,
+                   tuple[tuple[float, float], tuple[float, float]]] | None = None
 
 
 @functools.lru_cache(maxsize=4)
@@ -202,6 +230,51 @@ def _nanmedian(values: npt.NDArray[np.float64]) -> float:
     return float(v[mid]) if len(v) % 2 else (v[mid - 1] + v[mid]) / 2.0
 
 
+def _reach_tolerance(centres: npt.NDArray[np.float64], params: GuidanceParams, pitch: float | None = None) -> float:
+    """`reachable`'s tolerance: `reach_tolerance` subframe pitches (metres); `pitch`: `_column_pitch_m(centres)`
+    if known."""
+    if pitch is None:
+        pitch = _column_pitch_m(centres)
+    return params.reach_tolerance * (pitch if math.isfinite(pitch) else 1.0)
+
+
+def _shortfalls(s: GuidanceState, centres: npt.NDArray[np.float64], pred: ImpactPrediction, params: GuidanceParams,
+                cells: Sequence[tuple[int, int]], tol: float) -> dict[tuple[int, int], float]:
+    """What the vehicle misses each of `cells` of `centres` by with its largest plan toward it (inf where a
+    centre is not finite): `reachable`'s figures, each cell's depending on that cell only."""
+    t_go = pred.time_to_cv_s
+    free, base = _drift(s, pred, params)
+    cap = min(params.steering.max_bias_speed_mps, params.steering.max_bias_accel_mps2 * max(t_go, 0.0))
+    short: dict[tuple[int, int], float] = {}
+    tried: list[tuple[tuple[int, int], float, tuple[float, float]]] = []  # the centres a full plan is tried toward
+    for cell in cells:
+        r, c = cell
+        n, e = float(centres[r, c, 0]), float(centres[r, c, 1])
+        if not (math.isfinite(n) and math.isfinite(e)):
+            short[cell] = math.inf
+            continue
+        dn, de = n - base[0], e - base[1]
+        dist = math.hypot(dn, de)
+        if dist <= tol or cap <= 0.0 or t_go <= params.steering.min_time_to_go_s:
+            short[cell] = dist
+            continue
+        tried.append((cell, dist, (dn / dist, de / dist)))
+    gots = achieved_displacements(s.bias_est_ne_mps, [(u[0] * cap, u[1] * cap) for *_, u in tried], t_go, pred,
+                                  params)
+    for (cell, dist, u), got in zip(tried, gots, strict=True):
+        along = (got[0] - free[0]) * u[0] + (got[1] - free[1]) * u[1]
+        short[cell] = max(dist - max(along, 0.0), 0.0)
+    return short
+
+
+def _reach_of(short: npt.NDArray[np.float64], tol: float) -> npt.NDArray[np.bool_]:
+    """`reachable` from the centres' shortfalls: those within the tolerance, else the nearest misses."""
+    out = short <= tol
+    if not out.any() and np.isfinite(short).any():
+        out = short <= float(np.min(short)) + tol  # none in reach: the nearest misses
+    return out
+
+
 def reachable(s: GuidanceState, centres: npt.NDArray[np.float64], pred: ImpactPrediction,
               params: GuidanceParams) -> npt.NDArray[np.bool_]:
     """Which subframe centres the vehicle can still reach (within `reach_tolerance`).
@@ -213,32 +286,100 @@ def reachable(s: GuidanceState, centres: npt.NDArray[np.float64], pred: ImpactPr
     distance between subframe centres).
     """
     rows, cols = centres.shape[:2]
-    short = np.full((rows, cols), np.inf)
-    t_go = pred.time_to_cv_s
-    free, base = _drift(s, pred, params)
-    pitch = _column_pitch_m(centres)
-    tol = params.reach_tolerance * (pitch if math.isfinite(pitch) else 1.0)
-    cap = min(params.steering.max_bias_speed_mps, params.steering.max_bias_accel_mps2 * max(t_go, 0.0))
-    tried: list[tuple[int, int, float, tuple[float, float]]] = []  # the centres a full plan is tried toward
-    for r in range(rows):
-        for c in range(cols):
-            n, e = float(centres[r, c, 0]), float(centres[r, c, 1])
-            if not (math.isfinite(n) and math.isfinite(e)):
-                continue
-            dn, de = n - base[0], e - base[1]
-            dist = math.hypot(dn, de)
-            if dist <= tol or cap <= 0.0 or t_go <= params.steering.min_time_to_go_s:
-                short[r, c] = dist
-                continue
-            tried.append((r, c, dist, (dn / dist, de / dist)))
-    gots = achieved_displacements(s.bias_est_ne_mps, [(u[0] * cap, u[1] * cap) for *_, u in tried], t_go, pred,
-                                  params)
-    for (r, c, dist, u), got in zip(tried, gots, strict=True):
-        along = (got[0] - free[0]) * u[0] + (got[1] - free[1]) * u[1]
-        short[r, c] = max(dist - max(along, 0.0), 0.0)
-    out = short <= tol
-    if not out.any() and np.isfinite(short).any():
-        out = short <= float(np.min(short)) + tol  # none in reach: the nearest misses
+    cells = [(r, c) for r in range(rows) for c in range(cols)]
+    tol = _reach_tolerance(centres, params)
+    found = _shortfalls(s, centres, pred, params, cells, tol)
+    return _reach_of(np.array([found[cell] for cell in cells], dtype=np.float64).reshape(rows, cols), tol)
+
+
+def reachable_at(s: GuidanceState, centres: npt.NDArray[np.float64], pred: ImpactPrediction,
+                 params: GuidanceParams, cell: tuple[int, int], pitch: float | None = None) -> tuple[bool, bool]:
+    """(`reachable(...).any()`, `reachable(...)[cell]`), flying as few plans as that takes: `cell`'s, then
+    the other centres' nearest first, up to the first in reach. `pitch`: `_column_pitch_m(centres)` if known."""
+    rows, cols = centres.shape[:2]
+    tol = _reach_tolerance(centres, params, pitch)
+    _, base = _drift(s, pred, params)
+
+    def far(c: tuple[int, int]) -> float:
+        d = math.hypot(float(centres[c[0], c[1], 0]) - base[0], float(centres[c[0], c[1], 1]) - base[1])
+        return d if math.isfinite(d) else math.inf
+
+    cells = [(r, c) for r in range(rows) for c in range(cols)]
+    found: dict[tuple[int, int], float] = {}
+    for c in [cell, *sorted((c for c in cells if c != cell), key=far)]:
+        found.update(_shortfalls(s, centres, pred, params, [c], tol))
+        if found[c] <= tol:
+            return True, c == cell
+    reach = _reach_of(np.array([found[c] for c in cells], dtype=np.float64).reshape(rows, cols), tol)
+    return bool(reach.any()), bool(reach[cell])
+
+
+class _Reach:
+    """`reach_mask` for one cycle's prediction and tolerance, each heading's plan flown only when a point
+    asked about lies next to it (the plans are the cycle's costliest part). The answer for a point is the
+    same whatever else is asked: np.interp reads only the two headings around it."""
+
+    __slots__ = ("_along", "_angles", "_base", "_bias", "_cap", "_flown", "_free", "_pred", "_params",
+                 "_t_go", "_tol", "_trivial")
+
+    def __init__(self, s: GuidanceState, pred: ImpactPrediction, params: GuidanceParams, tolerance_m: float,
+                 directions: int = 16) -> None:
+        self._t_go = t_go = pred.time_to_cv_s
+        self._free, self._base = _drift(s, pred, params)
+        self._cap = cap = min(params.steering.max_bias_speed_mps, params.steering.max_bias_accel_mps2 * max(t_go, 0.0))
+        self._trivial = cap <= 0.0 or t_go <= params.steering.min_time_to_go_s
+        self._tol = tolerance_m
+        self._bias = s.bias_est_ne_mps
+        self._pred = pred
+        self._params = params
+        self._angles = np.arange(directions + 1) * (2.0 * math.pi / directions)
+        self._along = np.zeros(directions + 1)
+        self._flown = [False] * directions
+
+    def _fly(self, headings: Sequence[int]) -> None:
+        """The reach along each of `headings` (indices of `_angles`; the last is the first again)."""
+        n = len(self._flown)
+        todo = sorted({k % n for k in headings if not self._flown[k % n]})
+        if not todo:
+            return
+        cap = self._cap
+        angles = self._angles.tolist()
+        heads = [(math.cos(angles[k]), math.sin(angles[k])) for k in todo]
+        gots = achieved_displacements(self._bias, [(u[0] * cap, u[1] * cap) for u in heads], self._t_go, self._pred,
+                                      self._params)
+        free = self._free
+        along = self._along
+        for k, u, got in zip(todo, heads, gots, strict=True):
+            along[k] = max((got[0] - free[0]) * u[0] + (got[1] - free[1]) * u[1], 0.0)
+            self._flown[k] = True
+        along[-1] = along[0]
+
+    def mask(self, points_ne_m: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+        """Which of the points (..., 2) the vehicle can reach: `reach_mask` of them."""
+        pts = np.asarray(points_ne_m, dtype=np.float64)
+        base = self._base
+        dn, de = pts[..., 0] - base[0], pts[..., 1] - base[1]
+        dist = np.hypot(dn, de)
+        if self._trivial:
+            return _within(dist, self._tol)
+        angle = np.mod(np.arctan2(de, dn), 2.0 * math.pi)
+        ok = angle[np.isfinite(angle)]
+        if ok.size:
+            j = np.searchsorted(self._angles, ok, side="right") - 1  # np.interp's interval: angles[j] <= angle
+            self._fly(sorted({*j.tolist(), *(j + 1).tolist()}))
+        reach = np.interp(angle, self._angles, self._along)
+        return _within(dist, reach + self._tol)
+
+
+_BIGGEST = float(np.finfo(np.float64).max)
+
+
+def _within(dist: npt.NDArray[np.float64], limit: float | npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
+    """`np.nan_to_num(dist, nan=np.inf) <= limit` for distances (not negative, NaN where unknown): the
+    same as `dist <= limit` unless a limit is at least the largest float (then nan_to_num's way)."""
+    out: npt.NDArray[np.bool_] = dist <= limit
+    if bool((np.asarray(limit) >= _BIGGEST).any()):
+        out = np.nan_to_num(dist, nan=np.inf) <= limit
     return out
 
 
@@ -251,25 +392,7 @@ def reach_mask(s: GuidanceState, points_ne_m: npt.ArrayLike, pred: ImpactPredict
     point is reachable if its distance from there is within that reach
     (interpolated between headings) and the tolerance.
     """
-    pts = np.asarray(points_ne_m, dtype=np.float64)
-    t_go = pred.time_to_cv_s
-    free, base = _drift(s, pred, params)
-    dn, de = pts[..., 0] - base[0], pts[..., 1] - base[1]
-    dist = np.hypot(dn, de)
-    cap = min(params.steering.max_bias_speed_mps, params.steering.max_bias_accel_mps2 * max(t_go, 0.0))
-    if cap <= 0.0 or t_go <= params.steering.min_time_to_go_s:
-        out0: npt.NDArray[np.bool_] = np.nan_to_num(dist, nan=np.inf) <= tolerance_m
-        return out0
-    angles = np.arange(directions + 1) * (2.0 * math.pi / directions)
-    along = np.empty(directions + 1)
-    heads = [(math.cos(a), math.sin(a)) for a in angles[:-1]]
-    gots = achieved_displacements(s.bias_est_ne_mps, [(u[0] * cap, u[1] * cap) for u in heads], t_go, pred, params)
-    for k, (u, got) in enumerate(zip(heads, gots, strict=True)):
-        along[k] = max((got[0] - free[0]) * u[0] + (got[1] - free[1]) * u[1], 0.0)
-    along[-1] = along[0]
-    reach = np.interp(np.mod(np.arctan2(de, dn), 2.0 * math.pi), angles, along)
-    out: npt.NDArray[np.bool_] = np.nan_to_num(dist, nan=np.inf) <= reach + tolerance_m
-    return out
+    return _Reach(s, pred, params, tolerance_m, directions).mask(points_ne_m)
 
 
 def _steer(s: GuidanceState, cyc: _Cycle, pred: ImpactPrediction, params: GuidanceParams) -> GuidanceState:
@@ -285,11 +408,11 @@ def _steer(s: GuidanceState, cyc: _Cycle, pred: ImpactPrediction, params: Guidan
         rem = remaining_displacement(plan, 0.0)
         cyc.predicted = (pred.impact_ne_m[0] + rem[0], pred.impact_ne_m[1] + rem[1])
     if not params.steer:
-        return replace(s, plan=plan, plan_start_us=cyc.now_us)
+        return _evolve(s, plan=plan, plan_start_us=cyc.now_us)
     cyc.bias = plan.v0_ne_mps
     cyc.decay = decay_at(plan, 0.0)
     cyc.target = s.site_ne_m
-    return replace(s, plan=plan, plan_start_us=cyc.now_us, bias_cmd_ne_mps=plan.v0_ne_mps)
+    return _evolve(s, plan=plan, plan_start_us=cyc.now_us, bias_cmd_ne_mps=plan.v0_ne_mps)
 
 
 def estimate_bias(bias_ne_mps: tuple[float, float], command_ne_mps: tuple[float, float] | None,
@@ -357,7 +480,7 @@ def _track_bias(s: GuidanceState, now_us: int, alt_m: float, params: GuidancePar
     """Move the applied-bias estimate on to `now_us` under the command in force since the last cycle,
     and the estimate of the steering's extra delta-v with it (`extra_thrust_accel_mps2`)."""
     if s.bias_est_t_us is None or now_us <= s.bias_est_t_us:
-        return replace(s, bias_est_t_us=now_us if s.bias_est_t_us is None else s.bias_est_t_us)
+        return _evolve(s, bias_est_t_us=now_us if s.bias_est_t_us is None else s.bias_est_t_us)
     dt = (now_us - s.bias_est_t_us) / _US
     cmd = s.bias_cmd_ne_mps if params.steer else None
     if cmd is not None and s.plan is not None and s.plan_start_us is not None and dt > VEHICLE_BIAS_HOLD_S:
@@ -370,9 +493,9 @@ def _track_bias(s: GuidanceState, now_us: int, alt_m: float, params: GuidancePar
             c = cmd if held else bias_at(s.plan, (0.5 * (t_us + t_next) - s.plan_start_us) / _US)
             est, spent = _bias_step(est, spent, c, (t_next - t_us) / _US, alt_m, params, vel_ned_mps)
             t_us = t_next
-        return replace(s, bias_est_ne_mps=est, bias_est_t_us=now_us, extra_dv_mps=spent)
+        return _evolve(s, bias_est_ne_mps=est, bias_est_t_us=now_us, extra_dv_mps=spent)
     est, spent = _bias_step(s.bias_est_ne_mps, s.extra_dv_mps, cmd, dt, alt_m, params, vel_ned_mps)
-    return replace(s, bias_est_ne_mps=est, bias_est_t_us=now_us, extra_dv_mps=spent)
+    return _evolve(s, bias_est_ne_mps=est, bias_est_t_us=now_us, extra_dv_mps=spent)
 
 
 _FLOWN_STEP_S = 0.25

@@ -34,6 +34,7 @@ from avgs_fsw.core.guidance_types import (
     ground_z_ned_m,
 )
 from avgs_fsw.core.impact import ImpactPrediction
+from avgs_fsw.core.planning import _evolve
 from avgs_fsw.core.rotation import Quat, matrix_to_quat
 from avgs_fsw.core.scan import (
     MULTI_RASTER_FORMAT_VERSION,
@@ -55,10 +56,11 @@ def pitch_yaw_quat(pitch_deg: float, yaw_deg: float) -> Quat:
     (-sin y, cos y, 0). At pitch -90 and yaw 0 this is the nadir, north-up camera.
     """
     p, y = math.radians(pitch_deg), math.radians(yaw_deg)
-    z = np.array([math.cos(p) * math.cos(y), math.cos(p) * math.sin(y), -math.sin(p)])
-    x = np.array([-math.sin(y), math.cos(y), 0.0])
-    m = np.column_stack([x, np.cross(z, x), z])
-    return matrix_to_quat(m)
+    z0, z1, z2 = math.cos(p) * math.cos(y), math.cos(p) * math.sin(y), -math.sin(p)
+    x0, x1, x2 = -math.sin(y), math.cos(y), 0.0
+    # z x x as np.cross forms it (a1 b2 - a2 b1, ...), on floats: the same numbers without its arrays
+    y0, y1, y2 = z1 * x2 - z2 * x1, z2 * x0 - z0 * x2, z0 * x1 - z1 * x0
+    return matrix_to_quat(((x0, y0, z0), (x1, y1, z1), (x2, y2, z2)))
 
 
 def pointing_deg(from_ned_m: tuple[float, float, float], to_ned_m: tuple[float, float, float],
@@ -152,7 +154,7 @@ def _place_request(s: GuidanceState, cyc: _Cycle, vehicle: VehicleState, pose: C
     if chosen is None:
         if last is None:
             cyc.event("request", "no scan could be placed", target_n_m=target[0], target_e_m=target[1])
-            return replace(s, outstanding=None, outstanding_t_us=None)
+            return _evolve(s, outstanding=None, outstanding_t_us=None)
         req = _clamp_to_tfv(last[0], params)
         cyc.event("request", "scan centre outside the total field of view: pulled in to its edge",
                   request_id=rid)
@@ -161,7 +163,7 @@ def _place_request(s: GuidanceState, cyc: _Cycle, vehicle: VehicleState, pose: C
     req = _adaptive_exposure(req, s, vehicle, use_pose, ground_z, site_known, params)
     cyc.request = req
     gimbal_yaw = cyc.gimbal[1] if cyc.gimbal is not None else s.gimbal_yaw_deg
-    return replace(
+    return _evolve(
         s, outstanding=req, outstanding_t_us=cyc.now_us, outstanding_pose=use_pose,
         outstanding_vel_ned_mps=vehicle.vel_ned_mps,
         outstanding_state_t_us=vehicle.t_us + int(round(lead_s * _US)),
@@ -177,7 +179,7 @@ def _half_width_on_ground(pose: CameraPose, uv: tuple[float, float], ground_z: f
     """Tangent half-width of a square that covers `width_m` of ground at `uv` both ways, or None."""
     d = 1e-4
     g = rays_to_ground(pose, np.array([uv, (uv[0] + d, uv[1]), (uv[0], uv[1] + d)]), ground_z)
-    if not np.all(np.isfinite(g)):
+    if not np.isfinite(g).all():
         return None
     scale = min(float(np.hypot(*(g[1] - g[0]))), float(np.hypot(*(g[2] - g[0])))) / d  # m per unit tan
     if not scale > 0.0:
@@ -248,7 +250,7 @@ def place_for_exposure(state: GuidanceState, vehicle: VehicleState | None, now_u
                        reuse_id=out.request_id, lead_s=0.0, repoint=False)
     if s.outstanding is None:  # cannot be placed from here: keep the one placed last cycle
         return state, out, tuple(cyc.events)
-    s = replace(s, outstanding_t_us=state.outstanding_t_us,
+    s = _evolve(s, outstanding_t_us=state.outstanding_t_us,
                 outstanding=replace(s.outstanding, t_request_us=out.t_request_us))
     return s, s.outstanding, tuple(cyc.events)
 

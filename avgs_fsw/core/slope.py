@@ -61,6 +61,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from avgs_fsw.core.workspace import median
 from avgs_fsw.errors import InputError
 
 F64 = npt.NDArray[np.float64]
@@ -80,7 +81,7 @@ def slope_from_ratio_deg(ratio: npt.ArrayLike, sun_elevation_deg: float) -> F64:
     """
     e = _check_sun(sun_elevation_deg)
     r = np.asarray(ratio, dtype=np.float64)
-    if not np.all(np.isfinite(r)):
+    if not np.isfinite(r).all():
         raise InputError("brightness ratio holds NaN or infinite values")
     t = np.arcsin(np.clip(r * math.sin(e), 0.0, 1.0)) - e
     out: F64 = np.degrees(t)
@@ -111,6 +112,26 @@ def along_sun_error_deg(sun_elevation_deg: float, albedo_fraction: float, tilt_d
     return math.degrees(abs(albedo_fraction) * math.sin(e) / c)
 
 
+def _block_sums_exact(v: npt.NDArray[np.generic], count: int) -> bool:
+    """True when any `count` of the float32 samples `v` sum exactly in float64, in whatever order.
+
+    Every float32 sample is a whole multiple of the spacing of the smallest non-zero one (2^(E_lo - 150),
+    E_lo its biased exponent, at least 1), and `count` of them sum to less than count * 2^(E_hi - 126):
+    exact in float64's 53 bits when E_hi - E_lo + ceil(log2 count) <= 29. Not negative, infinite or NaN
+    (looked at through the bits: one pass for the largest, one for the smallest non-zero).
+    """
+    if v.dtype != np.float32 or not v.flags.c_contiguous or v.size == 0:
+        return False
+    bits = v.reshape(-1).view(np.uint32)
+    hi = int(bits.max())
+    if hi >= 0x7F800000:  # a negative sample (sign bit set), an infinity or a NaN
+        return False
+    if hi == 0:
+        return True
+    lo = int((bits - np.uint32(1)).min()) + 1  # the zeros wrap round to the largest
+    return (hi >> 23) - max(lo >> 23, 1) + max(count - 1, 0).bit_length() <= 29
+
+
 def level_reference(subframes: npt.ArrayLike, block_samples: int = 10) -> float:
     """The level ground's brightness in a scan: the median of its `block_samples`-square block means.
 
@@ -124,8 +145,14 @@ def level_reference(subframes: npt.ArrayLike, block_samples: int = 10) -> float:
     rows, cols, lines, elems = v.shape
     bl, be = max(1, min(int(block_samples), lines)), max(1, min(int(block_samples), elems))
     nl, ne = lines // bl, elems // be
-    blocks = v[:, :, :nl * bl, :ne * be].reshape(rows, cols, nl, bl, ne, be)
-    ref = float(np.median(blocks.mean(axis=(3, 5), dtype=np.float64)))
+    if _block_sums_exact(v, bl * be):
+        # every block's sum is exact in float64, so summed in any order it is the same number: along the
+        # lines first (runs of whole lines), then across (several times faster than numpy's mean over both)
+        sums = v[:, :, :nl * bl, :ne * be].reshape(rows, cols, nl, bl, ne * be).sum(axis=3, dtype=np.float64)
+        means = sums.reshape(rows, cols, nl, ne, be).sum(axis=4) / (bl * be)
+    else:
+        means = v[:, :, :nl * bl, :ne * be].reshape(rows, cols, nl, bl, ne, be).mean(axis=(3, 5), dtype=np.float64)
+    ref = median(means)
     if not (math.isfinite(ref) and ref > 0.0):
         raise InputError(f"the scan's median brightness is {ref}: no level-ground reference")
     return ref
@@ -136,6 +163,42 @@ def footprint_slopes_deg(levels: npt.ArrayLike, reference: float, sun_elevation_
     if not (math.isfinite(reference) and reference > 0.0):
         raise InputError(f"level-ground reference {reference}: need a positive, finite brightness")
     return slope_from_ratio_deg(np.asarray(levels, dtype=np.float64) / reference, sun_elevation_deg)
+
+
+def steep_footprints(levels: npt.ArrayLike, reference: float, sun_elevation_deg: float,
+                     limit_deg: float) -> tuple[npt.NDArray[np.bool_], F64]:
+    """Which footprints of mean brightness `levels` are too steep (`too_steep(footprint_slopes_deg(...),
+    limit_deg)`), and their slopes, worked out only where they are too steep (NaN elsewhere).
+
+    The slope grows with the brightness, so a footprint is too steep when its clipped ratio r sin e lies
+    above sin(e + limit) or below sin(e - limit); only those within 1e-12 of either are close enough for
+    the rounding of the slope to decide, and their slopes are worked out as `footprint_slopes_deg` does
+    (the same operations on the same numbers) together with those of the steep ones.
+    """
+    if not (math.isfinite(reference) and reference > 0.0):
+        raise InputError(f"level-ground reference {reference}: need a positive, finite brightness")
+    e = _check_sun(sun_elevation_deg)
+    r = np.asarray(levels, dtype=np.float64) / reference
+    if not np.isfinite(r).all():
+        raise InputError("brightness ratio holds NaN or infinite values")
+    if not (math.isfinite(limit_deg) and limit_deg > 0.0):
+        raise InputError(f"slope limit {limit_deg} deg, margin 0.0 deg: need 0 <= margin < limit")
+    x = np.clip(r * math.sin(e), 0.0, 1.0)
+    low, high = e - math.radians(limit_deg), e + math.radians(limit_deg)
+    if not (1e-6 < low and high < 0.5 * math.pi - 1e-6) or x.size < 64:
+        slopes = np.degrees(np.arcsin(x) - e)
+        return np.abs(slopes) > limit_deg, slopes
+    x_low, x_high = math.sin(low), math.sin(high)
+    band = 1e-12
+    ask = (x > x_high - band) | (x < x_low + band)  # too steep, or close enough to need the slope
+    steep = np.zeros(x.shape, dtype=np.bool_)
+    slopes = np.full(x.shape, np.nan)
+    if ask.any():
+        at = np.flatnonzero(ask)
+        got = np.degrees(np.arcsin(x.ravel()[at]) - e)
+        slopes.ravel()[at] = got
+        steep.ravel()[at] = np.abs(got) > limit_deg
+    return steep, slopes
 
 
 def central_means(subframes: npt.ArrayLike, window_samples: int) -> F64:
@@ -155,7 +218,7 @@ def central_means(subframes: npt.ArrayLike, window_samples: int) -> F64:
     kl, ke = min(k, lines), min(k, elems)
     i0, j0 = (lines - kl) // 2, (elems - ke) // 2
     out: F64 = np.mean(v[:, :, i0:i0 + kl, j0:j0 + ke], axis=(2, 3), dtype=np.float64)
-    if not np.all(np.isfinite(out)):
+    if not np.isfinite(out).all():
         raise InputError("subframes hold NaN or infinite values")
     return out
 

@@ -25,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from avgs_fsw.core.scan import ScanRequest
-from avgs_fsw.core.workspace import work_f64
+from avgs_fsw.core.workspace import median, work_f64
 from avgs_fsw.errors import InputError
 
 
@@ -100,6 +100,43 @@ def _box_sums(a: npt.NDArray[np.float64], w: int, step: int = 1) -> npt.NDArray[
     return out
 
 
+def _window_sums_of_pair(a: npt.NDArray[np.float64], w: int, step: int) -> npt.NDArray[np.float64]:
+    """`_window_sums` of both arrays of a pair `a` (2, rows, cols) at once, along their rows: the same additions
+    in the same order, in fewer calls. A block's rows are added by one reduction over the block axis, which
+    numpy runs row after row (its pairwise summation is along the innermost axis only, here the columns; with
+    a single column it would be the block's, so then the rows are added one by one). The window sums start
+    from their first block rather than from zero. Either way the texture's sums (of non-negative numbers)
+    are the same to the bit, and the level's may differ only in the sign of a zero, which its |.| drops."""
+    n = (a.shape[1] - w) // step + 1
+    q, rem = divmod(w, step)
+    if q:
+        full = n + q - 1
+        if a.shape[2] > 1:
+            blocks: npt.NDArray[np.float64] = np.add.reduce(a[:, :full * step].reshape(2, full, step, a.shape[2]),
+                                                            axis=2)
+        else:
+            blocks = a[:, :full * step:step].copy()  # row k of a block, added in order
+            for k in range(1, step):
+                blocks += a[:, k:full * step:step]
+        out = blocks[:, :n].copy()
+        for j in range(1, q):
+            out += blocks[:, j:j + n]
+    else:
+        out = np.zeros((2, n, *a.shape[2:]), dtype=np.float64)
+    for i in range(rem):
+        start = q * step + i
+        out += a[:, start:start + (n - 1) * step + 1:step]
+    return out
+
+
+def _box_sums_of_pair(a: npt.NDArray[np.float64], w: int, step: int) -> npt.NDArray[np.float64]:
+    """`_box_sums` of both arrays of a pair (2, rows, cols) at once (see `_window_sums_of_pair`)."""
+    down = _window_sums_of_pair(a, w, step)
+    across = _window_sums_of_pair(np.ascontiguousarray(down.transpose(0, 2, 1)), w, step)
+    out: npt.NDArray[np.float64] = across.transpose(0, 2, 1)
+    return out
+
+
 @dataclass(frozen=True, slots=True)
 class SpotMap:
     """Scores of the footprint windows of a scan, at a stride, with their tangent-plane centres."""
@@ -125,8 +162,17 @@ def spot_map(subframes: npt.ArrayLike, request: ScanRequest, window_samples: int
     absolute difference over its mean level, so a dark, shadowed patch is not
     taken for a smooth one.
     """
-    m = _work_mosaic(subframes)
-    if not np.all(np.isfinite(m)):
+    return _spot_map(subframes, request, window_samples, stride)
+
+
+def _spot_map(subframes: npt.ArrayLike, request: ScanRequest, window_samples: int, stride: int | None = None,
+              finite: bool = False) -> SpotMap:
+    """`spot_map`; `finite`: the samples are known finite (not looked at again)."""
+    v = _as_subframes(subframes)
+    rows, cols, lines, elems = v.shape
+    pair = work_f64("spot.pair", (2, rows * lines, cols * elems))  # the texture, then the mosaic
+    m = _mosaic_into(v, pair[1])
+    if not finite and not np.isfinite(m).all():
         raise InputError("subframes hold NaN or infinite values")
     h, w = m.shape
     win = int(window_samples)
@@ -135,7 +181,7 @@ def spot_map(subframes: npt.ArrayLike, request: ScanRequest, window_samples: int
     step = max(1, win // 4) if stride is None else int(stride)
     if step < 1:
         raise InputError(f"stride {stride}: need >= 1")
-    tex, level = _texture_sums(m, win, step)
+    tex, level = _texture_sums(pair, win, step)
     floor = 1e-6 * max(float(level.max()), 1e-12)
     score = tex / np.maximum(level, floor)
     half = request.half_width_tan
@@ -150,19 +196,25 @@ def spot_map(subframes: npt.ArrayLike, request: ScanRequest, window_samples: int
     return SpotMap(score, level / (win * win), centre, win, step)
 
 
-def _texture_sums(m: npt.NDArray[np.float64], win: int,
+def _texture_sums(pair: npt.NDArray[np.float64], win: int,
                   step: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """The texture and |level| box sums of `spot_map` in numpy."""
+    """The texture and |level| box sums of `spot_map`: `pair[1]` is the mosaic, `pair[0]` takes its texture."""
+    m = pair[1]
     h, w = m.shape
     # |neighbour differences| down the lines, then those along them added (zero past the last of each)
-    g = work_f64("spot.texture", (h, w))
+    g = pair[0]
     np.subtract(m[1:], m[:-1], out=g[:-1])
     np.abs(g[:-1], out=g[:-1])
     g[-1] = 0.0
-    dx = np.subtract(m[:, 1:], m[:, :-1], out=work_f64("spot.dx", (h, w - 1)))
+    # along the lines on the flat mosaic, one run of h * w - 1 (a row at a time is several times slower):
+    # the difference from each line's last sample to the next line's first is no neighbour's and adds zero
+    flat = m.ravel()
+    dx = np.subtract(flat[1:], flat[:-1], out=work_f64("spot.dx", (h * w - 1,)))
     np.abs(dx, out=dx)
-    g[:, :-1] += dx
-    return _box_sums(g, win, step), np.abs(_box_sums(m, win, step))
+    dx[w - 1::w] = 0.0
+    g.ravel()[:-1] += dx
+    sums = _box_sums_of_pair(pair, win, step)
+    return sums[0], np.abs(sums[1])
 
 
 def at_window_centres(values: npt.ArrayLike, spots: SpotMap) -> npt.NDArray[np.float64]:
@@ -178,7 +230,7 @@ def at_window_centres(values: npt.ArrayLike, spots: SpotMap) -> npt.NDArray[np.f
 
 def relative_texture(spots: SpotMap) -> npt.NDArray[np.float64]:
     """Each window's texture over the median window's (zeros if that median is not positive)."""
-    med = float(np.median(spots.score))
+    med = median(spots.score)
     if not (math.isfinite(med) and med > 0.0):
         return np.zeros_like(spots.score)
     out: npt.NDArray[np.float64] = spots.score / med
@@ -251,7 +303,7 @@ def relief_heights(subframes: npt.ArrayLike, sample_m: float, toward_sun_xy: tup
     which is what a footprint's obstacle is.
     """
     m = mosaic(subframes)
-    if not np.all(np.isfinite(m)):
+    if not np.isfinite(m).all():
         raise InputError("subframes hold NaN or infinite values")
     if not (math.isfinite(sample_m) and sample_m > 0.0):
         raise InputError(f"sample size {sample_m} m: need a positive, finite size")

@@ -29,8 +29,13 @@ def gradient_contrast(subframes: npt.ArrayLike) -> npt.NDArray[np.float64]:
     if not np.issubdtype(values.dtype, np.number) or np.issubdtype(values.dtype, np.complexfloating):
         raise InputError(f"subframes of type {values.dtype}: need real numbers")
     v = values.astype(np.float64, copy=False)
-    if not np.all(np.isfinite(v)):
+    if not np.isfinite(v).all():
         raise InputError("subframes hold NaN or infinite values")
+    return _gradient_contrast(v)
+
+
+def _gradient_contrast(v: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """`gradient_contrast` of samples known good: float64, (rows, cols, lines >= 2, elements >= 2), all finite."""
     if v.flags.c_contiguous:
         # |differences| down the lines, then along them, in one work array (the numbers of np.diff)
         rows, cols, lines, elems = v.shape
@@ -39,12 +44,20 @@ def gradient_contrast(subframes: npt.ArrayLike) -> npt.NDArray[np.float64]:
         d_lines = work[:n_lines].reshape(rows, cols, lines - 1, elems)
         d_elems = work[n_lines:].reshape(rows, cols, lines, elems - 1)
         np.subtract(v[:, :, 1:, :], v[:, :, :-1, :], out=d_lines)
-        np.subtract(v[:, :, :, 1:], v[:, :, :, :-1], out=d_elems)
+        # along the lines on the flat samples (one run; a line at a time is slower), then each line's own
+        # differences taken out of it (the one from a line's last sample to the next line's first is dropped)
+        flat = v.reshape(-1)
+        along = work_f64("texture.along", (flat.size,))
+        np.subtract(flat[1:], flat[:-1], out=along[:-1])
+        np.copyto(d_elems, along.reshape(v.shape)[:, :, :, :-1])
         np.abs(work, out=work)
-        high = d_lines.mean(axis=(2, 3)) + d_elems.mean(axis=(2, 3))
+        # np.mean without its Python layer: the same sum, over the count
+        high = (np.add.reduce(d_lines, axis=(2, 3)) / ((lines - 1) * elems)
+                + np.add.reduce(d_elems, axis=(2, 3)) / (lines * (elems - 1)))
+        level = np.abs(np.add.reduce(v, axis=(2, 3)) / (lines * elems))
     else:
         high = np.abs(np.diff(v, axis=2)).mean(axis=(2, 3)) + np.abs(np.diff(v, axis=3)).mean(axis=(2, 3))
-    level = np.abs(v.mean(axis=(2, 3)))
+        level = np.abs(v.mean(axis=(2, 3)))
     floor = 1e-6 * max(float(level.max()), 1e-12)
     out: npt.NDArray[np.float64] = high / np.maximum(level, floor)
     return out

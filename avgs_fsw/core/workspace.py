@@ -1,4 +1,5 @@
-"""Work arrays kept from one cycle to the next, for the image arithmetic of the guidance step.
+"""Work arrays kept from one cycle to the next, for the image arithmetic of the guidance step (and a
+median without numpy's layers).
 
 A scan is 9 x 10^4 samples: every intermediate of its size is 0.7 MB, and a
 fresh one costs a page fault per 4 KiB the first time it is written (the
@@ -12,6 +13,7 @@ name). The numbers computed are the same as with fresh arrays.
 
 from __future__ import annotations
 
+import math
 import threading
 
 import numpy as np
@@ -44,3 +46,22 @@ def work_f64(name: str, shape: tuple[int, ...]) -> npt.NDArray[np.float64]:
     """`work_array` of float64."""
     out: npt.NDArray[np.float64] = work_array(name, shape, np.float64)  # type: ignore[assignment]
     return out
+
+
+def median(values: npt.ArrayLike) -> float:
+    """`float(np.median(values))` of real numbers, the same number at a third of the cost for the small arrays
+    of a cycle: the middle order statistics by one partition (NaN if any value is NaN), their mean as np.mean
+    takes it (the sum of the two, over two)."""
+    v = np.asarray(values)
+    n = v.size
+    if n == 0 or v.dtype.kind not in "fiu":
+        return float(np.median(v))
+    v = v.reshape(-1)
+    h = n // 2
+    if n % 2:
+        part = np.partition(v, [h, n - 1])
+        mid = float(part[h])
+    else:
+        part = np.partition(v, [h - 1, h, n - 1])
+        mid = (float(part[h - 1]) + float(part[h])) / 2.0
+    return math.nan if v.dtype.kind == "f" and math.isnan(part[-1]) else mid
