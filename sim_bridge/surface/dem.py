@@ -164,6 +164,26 @@ def load_dem(path: str | Path, spacing_m: float | None = None) -> Surface:
 SYNTHETIC_PREFIX = "synthetic:"
 
 
+def _check_size(size_m: float, spacing_m: float) -> None:
+    """ParamError if a synthetic model of `size_m` at `spacing_m` holds more than 80 M samples."""
+    n = int(round(size_m / spacing_m)) + 1
+    if n * n > 80_000_000:
+        raise ParamError(f"size_m {size_m} m at spacing_m {spacing_m} m: {n} x {n} samples, more than 80 M")
+
+
+def _albedo_field(shape: tuple[int, int], spacing_m: float, mean: float, variation: float, scale_m: float,
+                  rng: np.random.Generator) -> npt.NDArray[np.float32]:
+    """A synthetic model's albedo: `mean` with a correlated relative variation (rms `variation` over
+    `scale_m`), clipped to 0..1; uniform when `variation` is 0."""
+    if variation <= 0:
+        return np.full(shape, mean, dtype=np.float32)
+    albedo = smooth_noise(shape, spacing_m, scale_m, rng)
+    albedo *= np.float32(mean * variation)
+    albedo += np.float32(mean)
+    np.clip(albedo, 0.0, 1.0, out=albedo)
+    return albedo
+
+
 @dataclass(frozen=True, slots=True)
 class HillsParams:
     """A synthetic elevation model: rolling plains, rock-free hills with flanks across the slope limit, rocks.
@@ -208,10 +228,7 @@ class HillsParams:
             raise ParamError("hill_min_slope_deg must not exceed hill_max_slope_deg")
         if self.rock_min_diameter_m >= self.rock_max_diameter_m:
             raise ParamError("rock_min_diameter_m must be below rock_max_diameter_m")
-        n = int(round(self.size_m / self.spacing_m)) + 1
-        if n * n > 80_000_000:
-            raise ParamError(f"size_m {self.size_m} m at spacing_m {self.spacing_m} m: {n} x {n} samples, "
-                             "more than 80 M")
+        _check_size(self.size_m, self.spacing_m)
 
 
 _HILL_STREAMS = ("hills", "undulation", "patches", "rocks", "granularity", "albedo")
@@ -257,13 +274,7 @@ def synthetic_hills(p: HillsParams) -> tuple[npt.NDArray[np.float32], npt.NDArra
     jj = np.clip(np.rint((re - o) / p.spacing_m).astype(np.int64), 0, n - 1)
     keep = keep_u < cover[ii, jj]
     canvas.place_body_arrays(ground, rn[keep], re[keep], dia[keep], p.rock_height_ratio * dia[keep], sphere=False)
-    if p.albedo_variation > 0:
-        albedo = smooth_noise(shape, p.spacing_m, p.albedo_scale_m, g["albedo"])
-        albedo *= np.float32(p.albedo * p.albedo_variation)
-        albedo += np.float32(p.albedo)
-        np.clip(albedo, 0.0, 1.0, out=albedo)
-    else:
-        albedo = np.full(shape, p.albedo, dtype=np.float32)
+    albedo = _albedo_field(shape, p.spacing_m, p.albedo, p.albedo_variation, p.albedo_scale_m, g["albedo"])
     info = {"hill": p.hill_count, "rock": int(np.count_nonzero(keep)),
             "hills_over_limit": int(sum(1 for x in slopes if x > 10.0))}
     return np.ascontiguousarray(ground, dtype=np.float32), albedo.astype(np.float32), info
@@ -301,10 +312,7 @@ class TiltedParams:
     albedo_scale_m: float = param(50.0, unit="m", min=0.1, max=10000.0, doc="its correlation length")
 
     def __post_init__(self) -> None:
-        n = int(round(self.size_m / self.spacing_m)) + 1
-        if n * n > 80_000_000:
-            raise ParamError(f"size_m {self.size_m} m at spacing_m {self.spacing_m} m: {n} x {n} samples, "
-                             "more than 80 M")
+        _check_size(self.size_m, self.spacing_m)
 
 
 def synthetic_tilted(p: TiltedParams) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], dict[str, Any]]:
@@ -320,13 +328,7 @@ def synthetic_tilted(p: TiltedParams) -> tuple[npt.NDArray[np.float32], npt.NDAr
     ground = (grade * (np.clip(east, west, None) - p.edge_east_m) * (east < p.edge_east_m)).astype(np.float32)
     if p.granularity_rms_m > 0:
         ground += smooth_noise((n, n), p.spacing_m, p.granularity_scale_m, g_gran) * np.float32(p.granularity_rms_m)
-    if p.albedo_variation > 0:
-        albedo = smooth_noise((n, n), p.spacing_m, p.albedo_scale_m, g_albedo)
-        albedo *= np.float32(p.albedo * p.albedo_variation)
-        albedo += np.float32(p.albedo)
-        np.clip(albedo, 0.0, 1.0, out=albedo)
-    else:
-        albedo = np.full((n, n), p.albedo, dtype=np.float32)
+    albedo = _albedo_field((n, n), p.spacing_m, p.albedo, p.albedo_variation, p.albedo_scale_m, g_albedo)
     info = {"plane_fraction": float(np.count_nonzero(on_plane)) / on_plane.size}
     return np.ascontiguousarray(ground, dtype=np.float32), albedo.astype(np.float32), info
 
