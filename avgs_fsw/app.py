@@ -25,6 +25,7 @@ recent, resumes from it (a flight software started again mid-descent).
 
 from __future__ import annotations
 
+import importlib
 import json
 import logging
 import os
@@ -87,7 +88,7 @@ def run_fsw(mavlink_url: str, camera_spec: str, config: FswConfig,
     there at start and recent, resumed from (a flight software restarted mid-descent).
     """
     # The camera first: the link's heartbeat tells the vehicle the flight software is ready.
-    prefetch_imports()
+    prefetch_imports(config.guidance)
     camera = open_checked(camera_spec)
     try:
         link = FswLink(mavlink_url, params=config.link, signing_key=signing_key)
@@ -119,18 +120,35 @@ def run_fsw(mavlink_url: str, camera_spec: str, config: FswConfig,
 # --------------------------------------------------------------------------- serving many runs
 
 
-def prefetch_imports() -> threading.Thread:
-    """Import what the guidance step imports on first use (scipy.ndimage, scipy.signal) on a thread of its own.
+def lazy_imports(params: GuidanceParams | None = None) -> tuple[str, ...]:
+    """The modules the guidance step imports on first use with these settings (`None`: any settings).
 
-    A start is not held up by them (a third of a second and more), and the first
-    cycle that needs them finds them loaded, or waits only for what is left.
+    scipy.ndimage for the shadow and relief scores and the adaptive scan's peak score, scipy.signal
+    for the laboratory rating; the defaults (`guided`) and the paper's digital rule need neither.
     """
+    if params is None:
+        return ("scipy.ndimage", "scipy.signal")
+    ndimage = params.spot_score in ("shadow", "relief") or (params.adaptive_scan
+                                                           and params.adaptive_fine_score == "peak")
+    signal = "lab" in (params.fom, params.fom_low)
+    return (*(("scipy.ndimage",) if ndimage else ()), *(("scipy.signal",) if signal else ()))
+
+
+def prefetch_imports(params: GuidanceParams | None = None) -> threading.Thread | None:
+    """Import what the guidance step will import on first use (`lazy_imports`) on a thread of its own.
+
+    A start is not held up by them (a third of a second and more each), and the first
+    cycle that needs them finds them loaded, or waits only for what is left. Settings that
+    need none of them import nothing (None is returned): a start of `guided` does not pay
+    for scipy's half second of CPU while the simulator starts beside it.
+    """
+    names = lazy_imports(params)
+    if not names:
+        return None
 
     def load() -> None:
-        from avgs_fsw.core import labrating, spot
-
-        spot._ndi()
-        labrating._sps()
+        for name in names:
+            importlib.import_module(name)
 
     t = threading.Thread(target=load, name="fsw-prefetch", daemon=True)
     t.start()

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -35,7 +34,7 @@ from avgs_fsw.core.guidance_types import GuidanceParams, GuidanceState
 from avgs_fsw.core.impact import ImpactPrediction
 from avgs_fsw.core.planning import reach_mask
 from avgs_fsw.core.scan import Scan, ScanRequest
-from avgs_fsw.core.spot import SpotMap, best_spot, spot_map, window_samples_for
+from avgs_fsw.core.spot import SpotMap, _ndi, best_spot, spot_map, window_samples_for
 from avgs_fsw.errors import InputError
 
 Refuse = Callable[[npt.NDArray[np.float64]], npt.NDArray[np.bool_] | None]
@@ -76,12 +75,6 @@ def peak_scores(samples: npt.ArrayLike, sm: SpotMap) -> npt.NDArray[np.float64]:
     level = np.maximum(np.asarray(sm.level, dtype=np.float64), 1e-6)
     res: npt.NDArray[np.float64] = out / level + 0.1 * np.asarray(sm.score, dtype=np.float64)
     return res
-
-
-def _ndi() -> Any:
-    from scipy import ndimage
-
-    return ndimage
 
 
 def _allowed(ground: npt.NDArray[np.float64], s: GuidanceState, pred: ImpactPrediction,

@@ -59,10 +59,12 @@ _MAX_CYCLES = 400
 
 @cache
 def landing_cycles(scenario_name: str = SCENARIO, seed: int = SEED, mode: str = "guided",
+                   guidance: tuple[tuple[str, object], ...] = (),
                    ) -> tuple[GuidanceParams, tuple[tuple[GuidanceState, GuidanceInputs], ...]]:
-    """The parameters and every cycle's (state, inputs) of one lockstep landing flown in this process."""
+    """The parameters and every cycle's (state, inputs) of one lockstep landing flown in this process
+    (`guidance`: settings over the mode's, as `--set guidance.KEY=VALUE` gives them)."""
     scenario = load_scenario(scenario_name)
-    params = from_mapping(GuidanceParams, guidance_for_mode(scenario, mode), where="guidance")
+    params = from_mapping(GuidanceParams, {**guidance_for_mode(scenario, mode), **dict(guidance)}, where="guidance")
     world = World(scenario, seed)
     cycle_us = int(round(scenario.run.cycle_s * _US))
     k = -(-world.t_us // cycle_us)
