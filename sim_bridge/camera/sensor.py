@@ -28,13 +28,48 @@ from sim_bridge.camera.workspace import Workspace
 
 F32 = npt.NDArray[np.float32]
 
+# Acklam's rational approximation of the inverse normal CDF (relative error 1.15e-9): centre and lower tail
+_ACKLAM_A = (-3.969683028665376e+01, 2.209460984245205e+02, -2.759285104469687e+02, 1.383577518672690e+02,
+             -3.066479806614716e+01, 2.506628277459239e+00)
+_ACKLAM_B = (-5.447609879822406e+01, 1.615858368580409e+02, -1.556989798598866e+02, 6.680131188771972e+01,
+             -1.328068155288572e+01)
+_ACKLAM_C = (-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e+00, -2.549732539343734e+00,
+             4.374664141464968e+00, 2.938163982698783e+00)
+_ACKLAM_D = (7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e+00, 3.754408661907416e+00)
+_ACKLAM_TAIL = 0.02425
+
+
+def _poly(coeffs: tuple[float, ...], x: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    out = np.full_like(x, coeffs[0])
+    for c in coeffs[1:]:
+        out = out * x + c
+    return out
+
+
 @functools.cache
 def normal_table() -> F32:
-    """The inverse normal CDF at the 65536 bin centres (scipy.special, imported on first use: the simulator's
-    start-up does not wait for it; the world's set-up builds it)."""
-    from scipy.special import ndtri
+    """The inverse normal CDF at the 65536 bin centres (k + 0.5) / 65536, as float32.
 
-    table: F32 = ndtri((np.arange(65536, dtype=np.float64) + 0.5) / 65536.0).astype(np.float32)
+    Acklam's approximation refined by one Halley step on `math.erf` (near the centre, where
+    erfc would cancel against one half) or `math.erfc` (in the tail): within 1e-15 relative of
+    `scipy.special.ndtri` in float64, and the same float32 numbers (a test compares all of
+    them); about 15 ms, where importing scipy.special cost the simulator's start 0.3-0.4 s.
+    The upper half is the lower half mirrored (the bin centres are symmetric about 1/2).
+    """
+    p = (np.arange(32768, dtype=np.float64) + 0.5) / 65536.0  # the lower half, exact
+    x = np.empty_like(p)
+    tail = p < _ACKLAM_TAIL
+    q = np.sqrt(-2.0 * np.log(p[tail]))
+    x[tail] = _poly(_ACKLAM_C, q) / (_poly(_ACKLAM_D, q) * q + 1.0)
+    q = p[~tail] - 0.5
+    r = q * q
+    x[~tail] = _poly(_ACKLAM_A, r) * q / (_poly(_ACKLAM_B, r) * r + 1.0)
+    root2 = math.sqrt(2.0)
+    err = np.array([0.5 * math.erf(v / root2) - (h - 0.5) if v > -1.0 else 0.5 * math.erfc(-v / root2) - h
+                    for v, h in zip(x.tolist(), p.tolist(), strict=True)])  # Phi(x) - p; h - 0.5 is exact
+    u = err * math.sqrt(2.0 * math.pi) * np.exp(0.5 * x * x)
+    x = x - u / (1.0 + 0.5 * x * u)
+    table: F32 = np.concatenate([x, -x[::-1]]).astype(np.float32)
     table.setflags(write=False)
     return table
 

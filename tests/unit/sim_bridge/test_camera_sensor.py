@@ -88,3 +88,18 @@ def test_radiance_map_refuses_mismatched_or_integer_radiance() -> None:
         RadianceMap.build(surface, np.zeros((10, 11), np.float32))
     with pytest.raises(InputError, match="float"):
         RadianceMap.build(surface, np.zeros((10, 10), np.uint8))
+
+
+def test_the_noise_table_is_scipys_inverse_normal_cdf_to_the_bit() -> None:
+    """The table computed without scipy is scipy.special.ndtri's at every bin centre, as float32: every
+    scan's noise, and so every landing, is the same as when the table came from scipy."""
+    from scipy.special import ndtri
+
+    from sim_bridge.camera.sensor import normal_table
+
+    table = normal_table()
+    expected = ndtri((np.arange(65536, dtype=np.float64) + 0.5) / 65536.0).astype(np.float32)
+    assert table.dtype == np.float32 and table.shape == (65536,)
+    assert int(np.count_nonzero(table != expected)) == 0
+    assert np.array_equal(table, -table[::-1])  # symmetric, as the bin centres are
+    assert not table.flags.writeable
