@@ -11,7 +11,10 @@
 
 `make_run_plots` draws what the directory allows and never raises: a missing
 or unreadable file costs the pictures that need it, and the log says why.
-Figures are drawn on matplotlib's Agg canvas directly (no pyplot, no screen).
+Figures are drawn on matplotlib's Agg canvas directly (no pyplot, no screen), with the
+drawing's costs cut where the eye sees no difference: a line of text is rendered in one piece
+(`_Renderer`), the scans and maps are put on the canvas pixel for pixel (`_Blit`, `_AxesMap`),
+and the PNG is encoded by OpenCV at zlib level 1 (`_write_png`).
 """
 
 from __future__ import annotations
@@ -31,8 +34,9 @@ import cv2
 import matplotlib
 import numpy as np
 import numpy.typing as npt
+from matplotlib.artist import Artist
 from matplotlib.axes import Axes
-from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.backends.backend_agg import FigureCanvasAgg, RendererAgg, get_hinting_flag
 from matplotlib.cm import ScalarMappable
 from matplotlib.collections import LineCollection
 from matplotlib.colors import Colormap, Normalize
@@ -253,21 +257,158 @@ def load_run(run_dir: Path) -> RunRecord:
 # -- shared drawing helpers -----------------------------------------------------------------------
 
 
+@dataclass(frozen=True, slots=True)
+class _Line:
+    """One line of plain text laid out and rendered by FreeType (sizes in pixels)."""
+
+    width: float
+    height: float
+    descent: float
+    bitmap: npt.NDArray[np.uint8]
+    offset: tuple[float, float]
+
+
+class _Renderer(RendererAgg):
+    """Agg, with each line of plain text laid out once (for its size and for its drawing) and
+    rendered by FreeType in one piece, as Matplotlib before 3.11 drew it (3.11 lays a line out
+    twice and renders and places it glyph by glyph in Python: a third of a picture).
+
+    Anything else (mathtext, TeX, font features or languages, a Matplotlib whose FT2Font lacks
+    a call used here) goes to Agg's own methods."""
+
+    _fast = True
+    """Cleared (for the process) the first time the one-piece way fails."""
+
+    def __init__(self, width: float, height: float, dpi: float) -> None:
+        super().__init__(width, height, dpi)  # type: ignore[no-untyped-call]
+        self._lines: dict[tuple[str, Any, bool], _Line] = {}
+
+    def _line(self, s: str, prop: Any, antialiased: bool) -> _Line:
+        key = (s, prop, antialiased)
+        line = self._lines.get(key)
+        if line is None:
+            font = self._prepare_font(prop)  # type: ignore[no-untyped-call]
+            font.set_text(s, 0.0, flags=get_hinting_flag())  # type: ignore[no-untyped-call]
+            w, h = font.get_width_height()
+            d = font.get_descent()
+            font.draw_glyphs_to_bitmap(antialiased=antialiased)
+            xo, yo = font.get_bitmap_offset()
+            line = _Line(w / 64.0, h / 64.0, d / 64.0, np.asarray(font.get_image(), dtype=np.uint8),
+                         (xo / 64.0, yo / 64.0))
+            self._lines[(s, prop.copy(), antialiased)] = line
+        return line
+
+    def _fail(self, exc: Exception) -> None:
+        log.debug("pictures: text in one piece failed (%s), Agg's own way from now on", exc)
+        _Renderer._fast = False
+
+    def get_text_width_height_descent(self, s: str, prop: Any, ismath: bool | str) -> tuple[float, float, float]:
+        if not ismath and _Renderer._fast:
+            try:
+                line = self._line(s, prop, bool(matplotlib.rcParams["text.antialiased"]))
+                return line.width, line.height, line.descent
+            except Exception as exc:  # noqa: BLE001 - not this Matplotlib
+                self._fail(exc)
+        return super().get_text_width_height_descent(s, prop, ismath)  # type: ignore[no-untyped-call,no-any-return]
+
+    def draw_text(self, gc: Any, x: float, y: float, s: str, prop: Any, angle: float,
+                  ismath: bool | str = False, mtext: Any = None) -> None:
+        plain = not ismath and (mtext is None or (not getattr(mtext, "get_fontfeatures", lambda: None)()
+                                                  and not getattr(mtext, "get_language", lambda: None)()))
+        if plain and _Renderer._fast:
+            try:
+                line = self._line(s, prop, bool(gc.get_antialiased()))
+                a = math.radians(angle)
+                self._renderer.draw_text_image(
+                    line.bitmap, round(x + line.offset[0] + line.descent * math.sin(a)),
+                    round(y + line.offset[1] + line.descent * math.cos(a)) + 1, angle, gc)
+                return
+            except Exception as exc:  # noqa: BLE001 - not this Matplotlib
+                self._fail(exc)
+        super().draw_text(gc, x, y, s, prop, angle, ismath, mtext)  # type: ignore[no-untyped-call]
+
+
+class _Canvas(FigureCanvasAgg):
+    """The Agg canvas, drawing with `_Renderer`."""
+
+    def get_renderer(self) -> RendererAgg:
+        w, h = self.figure.bbox.size
+        key = (w, h, self.figure.dpi)
+        renderer = getattr(self, "renderer", None)
+        if not isinstance(renderer, _Renderer) or getattr(self, "_lastKey", None) != key:
+            renderer = _Renderer(w, h, self.figure.dpi)
+            self.renderer = renderer
+            self._lastKey = key  # type: ignore[assignment]
+        return renderer
+
+
 def _figure(width_in: float, height_in: float) -> Figure:
     fig = Figure(figsize=(width_in, height_in), dpi=DPI)
-    FigureCanvasAgg(fig)
+    _Canvas(fig)
     return fig
 
 
-def _save(fig: Figure, path: Path) -> Path:
-    """Write through a temporary name, so a reader never sees half a picture."""
-    tmp = path.with_name(path.stem + ".tmp.png")
+#: PNG encoding: zlib level 1 with the "up" filter on every row, about half the time of level 3
+#: with adaptive filters for a few per cent more bytes (the filter option is OpenCV >= 4.10).
+_PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1] + (
+    [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP] if hasattr(cv2, "IMWRITE_PNG_FILTER") else [])
+
+
+def _write_png(bgr: npt.NDArray[np.uint8], path: Path) -> Path:
+    """Encode a BGR image as PNG and write it through a temporary name, so a reader never sees
+    half a picture."""
+    ok, buf = cv2.imencode(".png", bgr, _PNG_PARAMS)
+    if not ok:
+        raise OSError(f"{path.name}: PNG encoding failed")
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.png")  # each writer its own
     try:
-        fig.savefig(tmp, dpi=DPI, pil_kwargs={"compress_level": 3})
+        with open(tmp, "wb") as f:
+            f.write(buf.data)
         tmp.replace(path)
     finally:
         tmp.unlink(missing_ok=True)
     return path
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    """Draw the figure on its Agg canvas and write it as an opaque RGB PNG (see `_write_png`)."""
+    fig.canvas.draw()
+    canvas = fig.canvas
+    assert isinstance(canvas, FigureCanvasAgg)
+    rgba = np.asarray(canvas.buffer_rgba(), dtype=np.uint8)  # type: ignore[no-untyped-call]
+    if int(rgba[:, :, 3].min()) < 255:  # partly transparent: over white
+        a = rgba[:, :, 3:4].astype(np.uint16)
+        rgba = np.concatenate([((rgba[:, :, :3] * a + 255 * (255 - a) + 127) // 255).astype(np.uint8),
+                               rgba[:, :, 3:]], axis=2)
+    return _write_png(np.asarray(cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR), dtype=np.uint8), path)
+
+
+class _Blit(Artist):
+    """An RGBA image (row 0 at the bottom) put on the canvas pixel for pixel with its lower left
+    corner at pixel (x, y): what `Figure.figimage` does for an image of the canvas's own
+    resolution, without resampling it first (a fifth of a sensor views picture)."""
+
+    def __init__(self, rgba: npt.NDArray[np.uint8], x: int, y: int) -> None:
+        super().__init__()
+        self._rgba = np.ascontiguousarray(rgba)
+        self._xy = (int(x), int(y))
+        self.set_zorder(-1)
+
+    def draw(self, renderer: Any) -> None:
+        if not self.get_visible():
+            return
+        gc = renderer.new_gc()
+        try:
+            renderer.draw_image(gc, *self._xy, self._rgba)
+        finally:
+            gc.restore()
+        self.stale = False
+
+
+def _set_title(ax: Axes, text: str) -> None:
+    """A title just above the axes. Its height given, Matplotlib does not look for tick labels
+    above the axes to clear (there are none here) by measuring every tick label once more."""
+    ax.set_title(text, y=1.0)
 
 
 def _time_norm(run: RunRecord) -> Normalize:
@@ -521,7 +662,7 @@ def _plan_panel(ax: Axes, run: RunRecord, frame: RangeFrame | None, norm: Normal
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
-    ax.set_title("plan view (north up)")
+    _set_title(ax, "plan view (north up)")
     ax.grid(True, alpha=0.3)
 
 
@@ -553,8 +694,8 @@ def plot_trajectory(run: RunRecord, path: Path) -> Path | None:
     heading = math.degrees(frame.heading_rad) % 360.0
     _profile_panel(ax_dr, run, frame, 0, norm, f"downrange, along {heading:.0f} deg from north")
     _profile_panel(ax_cr, run, frame, 1, norm, "crossrange, positive to the right of downrange")
-    ax_dr.set_title("downrange view")
-    ax_cr.set_title("crossrange view")
+    _set_title(ax_dr, "downrange view")
+    _set_title(ax_cr, "crossrange view")
     _plan_panel(ax_plan, run, frame, norm)
     handles, labels = ax_dr.get_legend_handles_labels()
     h2, l2 = ax_plan.get_legend_handles_labels()
@@ -690,20 +831,21 @@ def _grid_segments(v: View, x0: float, y0: float) -> list[list[tuple[float, floa
 
 def _draw_view(ax: Axes, v: View, x0: float, y0: float) -> None:
     """Outline, chosen subframe, arrow and title of one view whose tile starts at pixel (x0, y0)
-    (its grid lines are drawn with every view's, `_grid_segments`)."""
+    (its grid lines are drawn with every view's, `_grid_segments`). Patches are added as plain
+    artists: the limits are set, and each `add_patch` would update them (a tenth of the picture)."""
     rows, cols = v.grid
     sh, sw = VIEW_PX / rows, VIEW_PX / cols
-    ax.add_patch(Rectangle((x0, y0), VIEW_PX, VIEW_PX, fill=False, ec="k", lw=0.8))
+    ax.add_artist(Rectangle((x0, y0), VIEW_PX, VIEW_PX, fill=False, ec="k", lw=0.8))
     for r, c in v.refused:
         if 0 <= r < rows and 0 <= c < cols:
-            ax.add_patch(Rectangle((x0 + c * sw + 2, y0 + r * sh + 2), sw - 4, sh - 4, fill=False,
-                                   ec=UNSAFE_COLOR, lw=1.6, ls="--"))
+            ax.add_artist(Rectangle((x0 + c * sw + 2, y0 + r * sh + 2), sw - 4, sh - 4, fill=False,
+                                    ec=UNSAFE_COLOR, lw=1.6, ls="--"))
     idx = v.cycle.chosen_index if v.cycle is not None else None
     if idx is not None and 0 <= idx[0] < rows and 0 <= idx[1] < cols:
         r, c = idx
         halo = [Stroke(linewidth=4.0, foreground="k", alpha=0.6), Normal()]
-        ax.add_patch(Rectangle((x0 + c * sw, y0 + r * sh), sw, sh, fill=False, ec=CHOICE_COLOR, lw=2.2,
-                               path_effects=halo))
+        ax.add_artist(Rectangle((x0 + c * sw, y0 + r * sh), sw, sh, fill=False, ec=CHOICE_COLOR, lw=2.2,
+                                path_effects=halo))
         if 2 * c != cols - 1 or 2 * r != rows - 1:
             xc, yc = x0 + VIEW_PX / 2, y0 + VIEW_PX / 2
             x1, y1 = x0 + (c + 0.5) * sw, y0 + (r + 0.5) * sh
@@ -756,8 +898,7 @@ def plot_sensor_views(run: RunRecord, path: Path) -> Path | None:
         origins.append((x0, y0))
     fig = _figure(width / DPI, height / DPI)
     gray = np.round(canvas * 255.0).astype(np.uint8)
-    fig.figimage(np.repeat(gray[:, :, None], 3, axis=2), xo=0, yo=0, origin="upper",
-                 zorder=-1)  # pixel for pixel, no resampling
+    fig.add_artist(_Blit(np.asarray(cv2.cvtColor(cv2.flip(gray, 0), cv2.COLOR_GRAY2RGBA), dtype=np.uint8), 0, 0))
     ax = fig.add_axes((0.0, 0.0, 1.0, 1.0), zorder=1)
     ax.patch.set_alpha(0.0)
     # every view's grid lines as one artist (an artist per line cost a third of the picture)
@@ -869,9 +1010,9 @@ def map_box(surface: Any, north: Sequence[float], east: Sequence[float], margin_
 
 def _downsample(arr: npt.NDArray[Any], max_px: int) -> npt.NDArray[np.float32]:
     """Area-averaged to at most `max_px` a side (uint8 stays uint8 until the end: half the memory)."""
-    a = np.ascontiguousarray(arr)
-    if a.dtype != np.uint8:
-        a = a.astype(np.float32, copy=False)
+    a = arr if arr.dtype == np.uint8 else arr.astype(np.float32, copy=False)
+    if a.ndim != 2 or a.strides[1] != a.itemsize or a.strides[0] < 0:  # OpenCV takes a crop of rows as it is
+        a = np.ascontiguousarray(a)
     f = max(1, math.ceil(max(a.shape) / max_px))
     if f > 1:
         a = cv2.resize(a, (max(1, a.shape[1] // f), max(1, a.shape[0] // f)), interpolation=cv2.INTER_AREA)
@@ -886,23 +1027,62 @@ def map_image(radiance: npt.NDArray[Any], unsafe: npt.NDArray[np.bool_] | None, 
               max_px: int = MAP_MAX_PX) -> npt.NDArray[np.uint8]:
     """The shaded surface in the box, stretched, with the unsafe fraction blended in red (RGB, row 0 south)."""
     rad = _downsample(radiance[box.i0:box.i1, box.j0:box.j1], max_px)
-    lo, hi = (float(np.percentile(rad, 0.5)), float(np.percentile(rad, 99.5))) if rad.size else (0.0, 1.0)
+    lo, hi = (float(q) for q in np.percentile(rad, [0.5, 99.5])) if rad.size else (0.0, 1.0)
     g = np.clip((rad - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
-    rgb = np.repeat(g[:, :, None], 3, axis=2)
+    channels = [g, g, g]
     if unsafe is not None:
         crop = np.ascontiguousarray(unsafe[box.i0:box.i1, box.j0:box.j1]).view(np.uint8) * np.uint8(255)
         frac = _downsample(crop, max_px) / np.float32(255.0)
         if frac.shape == g.shape:
-            a = (UNSAFE_ALPHA * np.clip(frac, 0.0, 1.0))[:, :, None]
-            rgb = rgb * (1.0 - a) + np.asarray(UNSAFE_RGB, dtype=np.float32) * a
-    return np.round(rgb * 255.0).astype(np.uint8)
+            a = UNSAFE_ALPHA * np.clip(frac, 0.0, 1.0)
+            shade = g * (1.0 - a)
+            channels = [shade + np.float32(c) * a for c in UNSAFE_RGB]
+    # a channel at a time, stacked last: the same numbers as on the (rows, cols, 3) image, in half the time
+    return np.stack([np.round(c * 255.0).astype(np.uint8) for c in channels], axis=2)
+
+
+def _fit(img: npt.NDArray[np.uint8], size: tuple[int, int]) -> npt.NDArray[np.uint8]:
+    """`img` resampled to `size` (width, height) as Matplotlib's antialiased images are: area-averaged
+    when shrinking, linear when growing, nearest from three times up."""
+    h, w = img.shape[:2]
+    if (w, h) == size:
+        return img
+    grow = min(size[0] / w, size[1] / h)
+    how = cv2.INTER_AREA if grow < 1.0 else (cv2.INTER_LINEAR if grow < 3.0 else cv2.INTER_NEAREST)
+    return np.asarray(cv2.resize(img, size, interpolation=how), dtype=np.uint8)
+
+
+class _AxesMap(Artist):
+    """An RGB image (row 0 at the bottom) filling its axes, resampled at draw time to the axes' own
+    size in pixels and put there pixel for pixel (Matplotlib's image resampling and compositing
+    were a sixth of the site picture)."""
+
+    def __init__(self, rgb: npt.NDArray[np.uint8]) -> None:
+        super().__init__()
+        self._rgb = rgb
+        self.set_zorder(0)
+
+    def draw(self, renderer: Any) -> None:
+        if not self.get_visible() or self.axes is None:
+            return
+        bb = self.axes.bbox
+        x0, y0, x1, y1 = round(bb.x0), round(bb.y0), round(bb.x1), round(bb.y1)
+        if x1 - x0 < 1 or y1 - y0 < 1:
+            return
+        rgba = cv2.cvtColor(_fit(self._rgb, (x1 - x0, y1 - y0)), cv2.COLOR_RGB2RGBA)  # row 0 at the bottom
+        gc = renderer.new_gc()
+        try:
+            gc.set_clip_rectangle(bb)
+            renderer.draw_image(gc, x0, y0, rgba)
+        finally:
+            gc.restore()
+        self.stale = False
 
 
 def _draw_map(ax: Axes, surface: Any, radiance: npt.NDArray[np.float32],
               unsafe: npt.NDArray[np.bool_] | None, box: MapBox) -> None:
     ext = box.extent(surface)
-    ax.imshow(map_image(radiance, unsafe, box), origin="lower", extent=ext, interpolation="antialiased",
-              zorder=0)
+    ax.add_artist(_AxesMap(map_image(radiance, unsafe, box)))
     ax.set_xlim(ext[0], ext[1])
     ax.set_ylim(ext[2], ext[3])
     ax.set_aspect("equal")
@@ -1004,7 +1184,7 @@ def plot_site_path(run: RunRecord, path: Path,
     _draw_path(ax_all, run, norm, ext, close_up=False, off_surface=off_surface)
     ax_all.set_xlim(*ext[:2])
     ax_all.set_ylim(*ext[2:])
-    ax_all.set_title("the descent: chosen sites over the hazard map (red: unsafe for the lander)")
+    _set_title(ax_all, "the descent: chosen sites over the hazard map (red: unsafe for the lander)")
     # Close-up around the touchdown and the final site.
     sites = [c.site_ne_m for c in run.cycles if c.site_ne_m is not None]
     focus = [p for p in (td, sites[-1] if sites else None) if p is not None] or [pts[-1]]
@@ -1020,7 +1200,7 @@ def plot_site_path(run: RunRecord, path: Path,
                                      lw=1.8, ls="--", zorder=8, label="lander footprint at touchdown"))
         ax_zoom.set_xlim(*zext[:2])
         ax_zoom.set_ylim(*zext[2:])
-        ax_zoom.set_title("close-up of the touchdown (labels: altitude of each choice)")
+        _set_title(ax_zoom, "close-up of the touchdown (labels: altitude of each choice)")
         ax_all.add_patch(Rectangle((zext[0], zext[2]), zext[1] - zext[0], zext[3] - zext[2], fill=False,
                                    ec="y", lw=1.4, zorder=9, label="close-up"))
     else:

@@ -312,3 +312,124 @@ def test_a_drawing_child_that_fails_or_dies_costs_its_picture_only(
     assert [p.name for p in make_run_plots(d)] == [SENSOR_VIEWS_PNG]
     # the first two ran in children (a SIGKILL here would have ended the test run), the last here
     assert (d / SENSOR_VIEWS_PNG).is_file() and not (d / "raises.png").exists()
+
+
+def test_the_views_are_the_scans_pixel_for_pixel(tmp_path: Path) -> None:
+    """Each view is its scan put on the picture unresampled: a scan of quadrants (black top left
+    and bottom right, white elsewhere) comes out with its edges sharp on the pixel and upright."""
+    from hil.plots import VIEW_GAP_PX, VIEW_HEADER_PX, VIEW_PX, VIEW_TITLE_PX
+
+    d = _write_run(tmp_path / "run", choose=False)
+    img = np.zeros((300, 300), np.float32)
+    img[:150, 150:] = 1.0
+    img[150:, :150] = 1.0
+    sub = img.reshape(3, 100, 3, 100).transpose(0, 2, 1, 3)
+    scans = sorted((d / "scans").glob("scan_*.npz"))
+    for p in scans:
+        with np.load(p) as z:
+            t_us = int(z["t_exposure_us"])
+        np.savez(p, subframes=sub, t_exposure_us=t_us, half_width_tan=HALF_WIDTH_TAN)
+    out = plot_sensor_views(load_run(d), d / SENSOR_VIEWS_PNG)
+    assert out is not None
+    pic = _image(out)
+    n = len(scans)
+    cols = min(6, math.ceil(math.sqrt(n)))
+    left = (pic.shape[1] - (cols * (VIEW_PX + VIEW_GAP_PX) - VIEW_GAP_PX)) // 2
+    half = VIEW_PX // 2
+    for k in (0, n - 1):  # the first view (no refusal, no trouble) and the last
+        x0 = left + (k % cols) * (VIEW_PX + VIEW_GAP_PX)
+        y0 = VIEW_HEADER_PX + (k // cols) * (VIEW_PX + VIEW_TITLE_PX) + VIEW_TITLE_PX
+        tile = pic[y0:y0 + VIEW_PX, x0:x0 + VIEW_PX].astype(int)
+        # away from the outline and the subframe grid lines (every VIEW_PX / 3)
+        for rows, c_lo, c_hi in ((slice(90, 120), 0, 255), (slice(120, 150), 255, 0)):
+            assert (tile[rows, 90:half] == c_lo).all(), (k, rows)
+            assert (tile[rows, half:150] == c_hi).all(), (k, rows)
+        assert (tile[10:70, 10:70] == 0).all() and (tile[10:70, 170:230] == 255).all(), k
+
+
+def test_a_png_is_written_whole_or_not_at_all(tmp_path: Path) -> None:
+    from hil.plots import _write_png
+
+    path = tmp_path / "p.png"
+    rgb = np.zeros((40, 60, 3), np.uint8)
+    rgb[:, :, 0] = np.arange(60, dtype=np.uint8)[None, :]
+    rgb[:, :, 1] = 200
+    rgb[5, 7] = (1, 2, 3)
+    assert _write_png(rgb, path) == path
+    assert np.array_equal(_image(path), rgb)  # lossless, BGR as OpenCV reads it
+    with pytest.raises(Exception):  # noqa: B017 - whatever the encoder raises
+        _write_png(np.zeros((0, 0, 3), np.uint8), path)
+    assert np.array_equal(_image(path), rgb)  # the last good picture stays
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.png"]
+
+
+def _ink_box(buf: np.ndarray) -> tuple[int, int, int, int, int]:
+    ink = 255 - buf[:, :, 0].astype(int)  # black text on white
+    ys, xs = np.nonzero(ink > 40)
+    return int(ys.min()), int(ys.max()), int(xs.min()), int(xs.max()), int(ink.sum())
+
+
+@pytest.mark.parametrize("text, size, rotation", [("H 926 m   D 327 m", 9, 0), ("scan 25  t 34 s  (locked)", 8, 0),
+                                                  ("altitude above ground (m)", 10, 90), ("two\nlines", 11, 0)])
+def test_text_is_where_and_as_big_as_agg_draws_it(text: str, size: int, rotation: int) -> None:
+    """The pictures' renderer draws each line of text in one piece: same size (so the same layout)
+    and the same ink, within a pixel, as Agg's own glyph by glyph drawing."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from hil.plots import _figure, _Renderer
+
+    bufs = []
+    for fig in (_figure(3.0, 2.0), FigureCanvasAgg(Figure(figsize=(3.0, 2.0), dpi=100)).figure):
+        fig.text(0.5, 0.5, text, fontsize=size, rotation=rotation, ha="center", va="center")
+        fig.canvas.draw()
+        bufs.append(np.asarray(fig.canvas.buffer_rgba()).copy())  # type: ignore[attr-defined]
+    assert isinstance(_figure(1.0, 1.0).canvas.get_renderer(), _Renderer)  # type: ignore[attr-defined]
+    assert _Renderer._fast
+    fast, agg = _ink_box(bufs[0]), _ink_box(bufs[1])
+    assert all(abs(a - b) <= 1 for a, b in zip(fast[:4], agg[:4], strict=True)), (fast, agg)
+    assert fast[4] == pytest.approx(agg[4], rel=0.05)
+
+
+@pytest.mark.parametrize("where", ["layout", "drawing"])
+def test_text_falls_back_to_agg_when_the_fast_way_fails(where: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A Matplotlib without some FT2Font call, or whose Agg takes no bitmap: Agg's own text."""
+    from dataclasses import replace
+
+    from hil.plots import _figure, _Renderer
+
+    line = _Renderer._line
+
+    def broken(self: Any, *args: Any) -> Any:
+        if where == "layout":
+            raise AttributeError("no such FT2Font call")
+        return replace(line(self, *args), bitmap=np.zeros((2, 2, 2)))  # type: ignore[arg-type]  # not a bitmap Agg takes
+
+    monkeypatch.setattr(_Renderer, "_line", broken)
+    monkeypatch.setattr(_Renderer, "_fast", True)
+    fig = _figure(3.0, 2.0)
+    fig.text(0.5, 0.5, "still drawn", fontsize=12, ha="center", va="center")
+    fig.canvas.draw()
+    assert not _Renderer._fast
+    assert _ink_box(np.asarray(fig.canvas.buffer_rgba()))[4] > 10_000  # type: ignore[attr-defined]
+
+
+def test_a_map_fills_its_axes_upright(tmp_path: Path) -> None:
+    """The map artist puts its image (row 0 south) over the whole axes, north up."""
+    from hil.plots import _AxesMap, _figure
+
+    rgb = np.zeros((50, 80, 3), np.uint8)
+    rgb[:25] = (255, 0, 0)  # south half red
+    rgb[25:] = (0, 0, 255)  # north half blue
+    fig = _figure(4.0, 3.0)
+    ax = fig.add_axes((0.1, 0.1, 0.8, 0.8))
+    ax.add_artist(_AxesMap(rgb))
+    ax.set_axis_off()
+    fig.canvas.draw()
+    buf = np.asarray(fig.canvas.buffer_rgba())  # type: ignore[attr-defined]
+    bb = ax.bbox
+    top, bottom = buf.shape[0] - int(bb.y1) + 3, buf.shape[0] - int(bb.y0) - 3
+    left, right = int(bb.x0) + 3, int(bb.x1) - 3
+    assert (buf[top:top + 20, left:right, :3] == (0, 0, 255)).all()  # north at the top
+    assert (buf[bottom - 20:bottom, left:right, :3] == (255, 0, 0)).all()
+    assert (buf[top - 8, left:right, :3] == 255).all()  # nothing outside the axes
