@@ -109,6 +109,7 @@ def run_fsw(mavlink_url: str, camera_spec: str, config: FswConfig,
         signal.signal(signal.SIGINT, _stop)
         rc = execu.run(max_wall_s=max_wall_s)
         log.info("flight software stopped: %s", execu.summary())
+        link.send_power_off()  # the vehicle's router need not wait for more of ours
         return rc
     finally:
         camera.close()

@@ -237,9 +237,13 @@ class Executive:
         return VEHICLE_GONE if self._vehicle_gone else 0
 
     def _linger(self, quiet_s: float = 0.3) -> None:
-        """After the landed cycle: answer it again while the vehicle re-sends it (its answer was lost), then go."""
+        """After the landed cycle: answer it again while the vehicle re-sends it (its answer was lost), then go.
+
+        The wait ends early when the vehicle says it is powering off (its HEARTBEAT's MAV_STATE_POWEROFF,
+        sent once it has its last answer): nothing will be sent again.
+        """
         end = self._clock() + quiet_s
-        while self._clock() < end and not self._stop:
+        while self._clock() < end and not self._stop and not self.link.vehicle_powered_off:
             self.link.poll(0.05)
             if self.link.position_repeats != self._repeats_seen:
                 self._repeats_seen = self.link.position_repeats

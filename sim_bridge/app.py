@@ -325,7 +325,8 @@ class SimOptions:
     scans_dir: Path | None = None
     step_s: float = 0.05
     linger_s: float = 0.2
-    """After the last cycle: keep routing this long (wall) so the last messages reach the ground station."""
+    """After the last cycle: keep routing at most this long (wall) so the last messages reach the ground
+    station; over as soon as the flight software has powered off (its HEARTBEAT)."""
     landed_cycles: int = 1
     """Cycles run on the ground after touchdown, so the flight software sees it."""
     signing_key: bytes | None = None
@@ -483,9 +484,12 @@ def fly(world: World, link: VehicleLink, server: CameraServer, opts: SimOptions,
         k += 1
     if stop.flag:
         reason = "stopped"
-    # Keep routing a moment so the last messages reach the ground station.
+    # The landing is over: the vehicle says it is powering off, so the flight software need not wait to
+    # answer a cycle again; the last messages are routed to the ground station until the flight software
+    # has powered off too (or for `linger_s`).
+    link.power_off()
     end = time.monotonic() + opts.linger_s
-    while time.monotonic() < end and not stop.flag:
+    while time.monotonic() < end and not stop.flag and not link.fsw_powered_off:
         link.pump(0.05)
         server.poll(0.0)
     report = world.judge() if world.lander.landed else None
@@ -494,6 +498,7 @@ def fly(world: World, link: VehicleLink, server: CameraServer, opts: SimOptions,
         link.pump(0.0)
     stats.wall_time_s = time.perf_counter() - wall0
     record = _record(world, report, stats, reason, server, link)
+    record["fsw_powered_off"] = link.fsw_powered_off
     record["frames_served"] = server.frames_served - served0
     record["bad_requests"] = server.bad_requests - bad0
     record["integrity"] = _integrity(link, server, camera0)

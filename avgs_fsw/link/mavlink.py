@@ -1238,6 +1238,8 @@ class FswLink:
         self._last_hb_t_us: int | None = None
         self._last_hb_rx_s = -math.inf
         self._mode = AvgsMode.UNKNOWN
+        self._powered_off = False
+        self._vehicle_powered_off = False
         self._param_service: ParamService | None = None
         self._refusal_texts = TextLimiter(1.0, clock)
         self._served: Counter[str] = Counter()
@@ -1378,6 +1380,7 @@ class FswLink:
             hb = Heartbeat(src[0], src[1], msg.type, msg.autopilot, msg.base_mode, msg.custom_mode, msg.system_status)
             if src == (p.system_id, p.vehicle_component_id):
                 self._assembly.times["vehicle_heartbeat"] = FieldTime(self._vehicle_t_us or 0, now)
+                self._vehicle_powered_off = msg.system_status == mavlink2.MAV_STATE_POWEROFF
             return hb
         if kind == "STATUSTEXT":
             text = self._texts.add(src, msg.id, msg.chunk_seq, _name(msg.text))
@@ -1612,6 +1615,18 @@ class FswLink:
         else:
             send_ack(self._sender, cmd, mavlink2.MAV_RESULT_UNSUPPORTED)
 
+    def send_power_off(self) -> None:
+        """HEARTBEAT with system_status MAV_STATE_POWEROFF, now and in any later one: the flight
+        software is shutting down (the vehicle need not keep routing for it)."""
+        self._powered_off = True
+        self.send_heartbeat()
+
+    @property
+    def vehicle_powered_off(self) -> bool:
+        """The vehicle's newest HEARTBEAT (its own identity) said MAV_STATE_POWEROFF: it is done and will
+        send nothing more, so there is no cycle left to answer again."""
+        return self._vehicle_powered_off
+
     def set_guidance_mode(self, mode: AvgsMode) -> None:
         """The guidance mode the HEARTBEAT announces; a change goes out at once."""
         if mode != self._mode:
@@ -1746,7 +1761,7 @@ class FswLink:
                 mavlink2.MAV_AUTOPILOT_INVALID,
                 0,
                 int(self._mode),
-                avgs_heartbeat_status(self._mode),
+                mavlink2.MAV_STATE_POWEROFF if self._powered_off else avgs_heartbeat_status(self._mode),
             )
         )
         self._last_hb_t_us = self._vehicle_t_us

@@ -335,6 +335,7 @@ class VehicleLink:
         self._fsw_rx_clock: float | None = None
         self._boundary_state: tuple[VehicleState, tuple[float, float, float]] | None = None
         self._fsw_heartbeat: Heartbeat | None = None
+        self._powered_off = False
         self._fsw_heartbeat_clock: float | None = None
         self._fsw_reported_refused: int | None = None
         self._text_id = 0
@@ -448,6 +449,8 @@ class VehicleLink:
         landed = self._state.landed if self._state is not None else True
         status = mavlink2.MAV_STATE_STANDBY if landed else mavlink2.MAV_STATE_ACTIVE
         base_mode, custom_mode, ap_status = vehicle_heartbeat_mode(self.phase)
+        if self._powered_off:
+            status = ap_status = mavlink2.MAV_STATE_POWEROFF
         # PX4's mode numbering, so that ground stations name the phase (avgs_fsw.link.modes); it is not PX4
         self._autopilot.send(
             self._mav.heartbeat_encode(mavlink2.MAV_TYPE_ROCKET, mavlink2.MAV_AUTOPILOT_PX4, base_mode, custom_mode,
@@ -1204,6 +1207,18 @@ class VehicleLink:
     def last_cycle_marker(self) -> CycleMarker | None:
         """The newest cycle marker of the flight software (whatever cycle it is for)."""
         return self._last_marker
+
+    def power_off(self) -> None:
+        """HEARTBEAT with system_status MAV_STATE_POWEROFF from every component, now and from now on: the
+        landing is over and no cycle will be sent again (the flight software need not wait to answer one)."""
+        self._powered_off = True
+        self._send_heartbeats()
+
+    @property
+    def fsw_powered_off(self) -> bool:
+        """The flight software's newest HEARTBEAT said MAV_STATE_POWEROFF: it sends nothing more to route."""
+        hb = self._fsw_heartbeat
+        return hb is not None and hb.system_status == mavlink2.MAV_STATE_POWEROFF
 
     @property
     def fsw_heartbeat(self) -> Heartbeat | None:

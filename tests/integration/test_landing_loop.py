@@ -264,6 +264,35 @@ def test_guided_lockstep_landing_end_to_end(reference: tuple[Flight, dict[str, A
     assert counts.get("1/196/NAMED_VALUE_INT", 0) >= stop["cycles"]  # the end-of-cycle markers
 
 
+_LAST_HEARTBEATS = r"""
+import json, sys
+from pymavlink import mavutil
+log = mavutil.mavlink_connection(sys.argv[1])
+last = {}
+while True:
+    m = log.recv_match(type="HEARTBEAT")
+    if m is None:
+        break
+    last[f"{m.get_srcSystem()}/{m.get_srcComponent()}"] = m.system_status
+print(json.dumps(last))
+"""
+
+
+@pytest.mark.timeout(150)
+def test_the_landing_ends_with_both_programs_saying_they_power_off(reference: tuple[Flight, dict[str, Any]]) -> None:
+    # The vehicle says MAV_STATE_POWEROFF once it has the last cycle's answer, so the flight software
+    # stops waiting to answer again at once; it says so too, and the simulator stops routing for it then
+    # (the flight software's fixed 0.3 s wait and the simulator's 0.2 s would end the other way round).
+    flight, _ = reference
+    assert flight.sim()["fsw_powered_off"] is True
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MAVLINK")}
+    done = subprocess.run([sys.executable, "-c", _LAST_HEARTBEATS, str(flight.out / "flight.tlog")],
+                          capture_output=True, text=True, env=env, timeout=60, check=True)
+    last = json.loads(done.stdout)
+    assert last["1/1"] == last["1/196"] == mavlink2.MAV_STATE_POWEROFF
+    assert flight.events()[-1]["kind"] == "stop" and flight.events()[-1]["mode"] == "landed"
+
+
 @pytest.mark.timeout(150)
 def test_ground_station_process_sees_both_components_the_decisions_and_the_scores(
         reference: tuple[Flight, dict[str, Any]]) -> None:

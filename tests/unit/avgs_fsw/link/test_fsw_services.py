@@ -398,3 +398,31 @@ def test_the_heartbeat_carries_the_guidance_mode_without_claiming_the_flight_mod
     assert [(h.custom_mode, h.system_status) for h in hbs[1:3]] == [
         (AvgsMode.TRACK, mavlink2.MAV_STATE_ACTIVE), (AvgsMode.FALLBACK, mavlink2.MAV_STATE_CRITICAL)]
     assert all(h.base_mode == 0 and h.type == mavlink2.MAV_TYPE_ONBOARD_CONTROLLER for h in hbs)
+
+
+def _heartbeat(mav: Any, status: int) -> bytes:
+    return bytes(mav.heartbeat_encode(mavlink2.MAV_TYPE_ROCKET, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, status).pack(mav))
+
+
+def test_only_the_vehicle_itself_can_say_it_powers_off(router: _Router) -> None:
+    # the end of a landing's wait for a repeat: a ground station, the gimbal or another system saying
+    # POWEROFF is not the vehicle saying it
+    for src in (GCS, (1, 154), (7, 1)):
+        router.send(_heartbeat(router.mav(src), mavlink2.MAV_STATE_POWEROFF))
+        assert not router.fsw.vehicle_powered_off, src
+    router.send(_heartbeat(router.mav((1, 1)), mavlink2.MAV_STATE_STANDBY))
+    assert not router.fsw.vehicle_powered_off
+    router.send(_heartbeat(router.mav((1, 1)), mavlink2.MAV_STATE_POWEROFF))
+    assert router.fsw.vehicle_powered_off
+    router.send(_heartbeat(router.mav((1, 1)), mavlink2.MAV_STATE_ACTIVE))  # powered up again: flying
+    assert not router.fsw.vehicle_powered_off
+
+
+def test_the_flight_software_says_it_powers_off_in_every_heartbeat_after(router: _Router) -> None:
+    router.collect(lambda g: any(m.get_type() == "HEARTBEAT" for m in g))
+    router.fsw.send_power_off()
+    router.fsw.set_guidance_mode(AvgsMode.TRACK)  # a later heartbeat still says so
+    router.collect(lambda g: len([m for m in g if m.get_type() == "HEARTBEAT"]) >= 3)
+    hbs = router.of("HEARTBEAT")
+    assert hbs[0].system_status != mavlink2.MAV_STATE_POWEROFF
+    assert [h.system_status for h in hbs[1:3]] == [mavlink2.MAV_STATE_POWEROFF] * 2
