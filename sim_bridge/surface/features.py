@@ -23,7 +23,6 @@ from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -273,6 +272,8 @@ def smooth_noise(shape: tuple[int, int], spacing_m: float, scale_m: float,
     ci = int(math.ceil((n_i - 1) * spacing_m / cell)) + 4
     cj = int(math.ceil((n_j - 1) * spacing_m / cell)) + 4
     coarse = rng.standard_normal((ci, cj), dtype=np.float32)
+    import cv2  # here: reading a scenario's [surface] needs no OpenCV
+
     coarse = cv2.GaussianBlur(coarse, (0, 0), 1.0, borderType=cv2.BORDER_REFLECT)
     if cell <= spacing_m:
         fine = coarse[:n_i, :n_j]

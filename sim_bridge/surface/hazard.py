@@ -38,7 +38,6 @@ import math
 import time
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -147,6 +146,8 @@ def _fields(heights: npt.NDArray[np.float32], s: float, mask: npt.NDArray[np.boo
     su2 = float((m * (u * s) ** 2).sum())
     z = heights.astype(np.float32, copy=True)
     z -= np.float32(np.median(z[:: max(1, ni // 512), :: max(1, nj // 512)]))
+    import cv2  # here: a scenario's [hazard] settings are read without OpenCV
+
     border = cv2.BORDER_REFLECT
     mean = cv2.filter2D(z, cv2.CV_32F, (m / n).astype(np.float32), borderType=border)
     bn = cv2.filter2D(z, cv2.CV_32F, (m * u * s / su2).astype(np.float32), borderType=border)
@@ -184,6 +185,8 @@ def hazard_map(surface: Surface, params: HazardParams | None = None) -> HazardMa
     residual, bn, be = _fields(surface.heights_m, s, mask, u, v, k)
     slope = _slope_deg(bn, be)
     del be
+    import cv2
+
     obstacle = cv2.dilate(residual, mask.astype(np.uint8), borderType=cv2.BORDER_CONSTANT,
                           borderValue=-np.inf)
     del residual

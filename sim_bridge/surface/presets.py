@@ -18,7 +18,6 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -518,6 +517,8 @@ def _build_paper_lab(name: str, p: PaperLabParams, seed: int) -> Surface:
                                                                  g["abundance"])
     # local Golombek k, within the law's range, zero in the smooth areas
     k_field = (np.clip(p.rock_abundance * modulation, 0.1 * p.rock_abundance, 0.40) * rough).astype(np.float32)
+
+    import cv2  # here: reading a scenario's [surface] needs no OpenCV
 
     def up(coarse: F32) -> F32:
         return cv2.resize(coarse, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)

@@ -18,7 +18,6 @@ import math
 import time
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -69,6 +68,8 @@ def cos_incidence(heights_m: F32, spacing_m: float, sun: Sun) -> F32:
 
 def cast_shadows(heights_m: F32, spacing_m: float, sun: Sun, strip_rows: int = 1024) -> F32:
     """Fraction of each sample in cast shadow (0 lit .. 1 shadowed), from the heights."""
+    import cv2  # here: reading a scenario's [surface] needs no OpenCV
+
     z = np.ascontiguousarray(heights_m, dtype=np.float32)
     ni, nj = z.shape
     if sun.elevation_deg >= 90.0:

@@ -112,3 +112,12 @@ def test_the_parser_registers_the_command_run_and_lists_the_others() -> None:
     keygen = sub.choices["keygen"]
     assert any(a.dest == "file" for a in keygen._actions)
     assert not any(a.dest == "mavlink" for a in sub.choices["fsw"]._actions)  # listed only
+
+
+def test_reading_a_scenario_imports_neither_opencv_nor_the_renderer(tmp_path: Path) -> None:
+    # `avgs sil` reads and checks the scenario (and refuses a bad override) before it starts anything:
+    # that needs the parameters, not the camera's renderer, the surface builders or OpenCV
+    rc, modules, _ = _imports(["sil", "--scenario", "paper-digital", "--set", "camera.no_such_key=1"], tmp_path)
+    assert rc == 2
+    assert "sim_bridge.scenario" in modules and "sim_bridge.camera.params" in modules
+    assert _among(modules, ("cv2", "sim_bridge.camera.render", "scipy", "matplotlib")) == []
