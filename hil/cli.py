@@ -15,9 +15,12 @@ keeps its traceback.
 from __future__ import annotations
 
 import argparse
+import atexit
 import importlib
 import logging
+import os
 import sys
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NoReturn
@@ -134,5 +137,27 @@ def main(argv: Sequence[str] | None = None) -> int:
         return USAGE_EXIT
 
 
+def entry() -> NoReturn:
+    """The `avgs` program (console script and `python -m hil`): `main`, then a quick exit.
+
+    Once the command has returned, the exit handlers run (`atexit`, which also runs
+    `weakref.finalize` cleanups) and the standard streams and logging are flushed; then the
+    process ends without Python's module teardown, which costs a tenth to a quarter of a second
+    once numpy, OpenCV and Matplotlib are loaded and does nothing a finished command needs.
+    If a thread that Python would wait for is still running, the exit is the normal one.
+    """
+    code = main()
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        sys.exit(code)
+    atexit._run_exitfuncs()
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a reader that went away, or a stream closed by the command
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -121,3 +121,36 @@ def test_reading_a_scenario_imports_neither_opencv_nor_the_renderer(tmp_path: Pa
     assert rc == 2
     assert "sim_bridge.scenario" in modules and "sim_bridge.camera.params" in modules
     assert _among(modules, ("cv2", "sim_bridge.camera.render", "scipy", "matplotlib")) == []
+
+
+_ENTRY = r"""
+import atexit, sys, threading, time
+import hil.cli
+
+mode = sys.argv[1]
+atexit.register(lambda: print("exit handler ran", file=sys.stderr, flush=True))
+if mode == "thread":  # a thread Python waits for: the exit must be the normal one, after it
+    def late() -> None:
+        time.sleep(0.2)
+        print("thread finished", flush=True)
+    threading.Thread(target=late).start()
+sys.argv = ["avgs", *sys.argv[2:]]
+hil.cli.entry()
+"""
+
+
+@pytest.mark.parametrize("mode", ["plain", "thread"])
+def test_the_program_exits_with_its_status_its_whole_output_and_its_exit_handlers(mode: str, tmp_path: Path) -> None:
+    # `avgs drivers` returns 0 after printing the whole listing; `sil --seed -1` returns 2 with one line
+    done = subprocess.run([sys.executable, "-c", _ENTRY, mode, "drivers"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0
+    assert "zenoh: Scans over Zenoh" in done.stdout  # the whole listing, to its last line, through the pipe
+    assert done.stdout.replace("thread finished\n", "").rstrip().endswith("runs the driver contract")
+    assert "exit handler ran" in done.stderr
+    assert ("thread finished" in done.stdout) == (mode == "thread")
+    bad = subprocess.run([sys.executable, "-c", _ENTRY, mode, "sil", "--seed", "-1"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "avgs sil: error: --seed -1" in bad.stderr
+    assert "exit handler ran" in bad.stderr
+    assert ("thread finished" in bad.stdout) == (mode == "thread")
