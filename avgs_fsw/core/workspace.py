@@ -51,7 +51,12 @@ def work_f64(name: str, shape: tuple[int, ...]) -> npt.NDArray[np.float64]:
 def median(values: npt.ArrayLike) -> float:
     """`float(np.median(values))` of real numbers, the same number at a third of the cost for the small arrays
     of a cycle: the middle order statistics by one partition (NaN if any value is NaN), their mean as np.mean
-    takes it (the sum of the two, over two)."""
+    takes it (the sum of the two, over two).
+
+    Two differences, neither met by the guidance (its callers pass float64 and test the median's sign or
+    scale by it): a middle value of -0.0 stays -0.0 (numpy's mean gives +0.0), and the mean of two float32
+    middle values is taken in float64 (numpy's in float32). Pinned, with the rest, in
+    tests/unit/avgs_fsw/core/test_core_fast_paths_exact.py."""
     v = np.asarray(values)
     n = v.size
     if n == 0 or v.dtype.kind not in "fiu":
