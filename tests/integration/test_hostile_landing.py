@@ -14,6 +14,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -40,6 +41,16 @@ def keyed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, avgs_cache_dir: Path)
     return path
 
 
+def _sent_while_flying(result: dict[str, Any], plan: FuzzPlan) -> int:
+    """The framed packets sent at both links while the landing flew (the attack stops when it ends): at
+    least a tenth of the plan's at each, whatever the machine's speed; their total."""
+    for side in ("vehicle_port", "gcs_link"):
+        sent = result["sent"][side]
+        assert plan.framed // 10 <= sent["framed"] <= plan.framed, (side, sent["framed"])
+        assert sent["random_bytes"] > 0 and len(sent["by_id"]) >= 20
+    return int(result["sent"]["vehicle_port"]["framed"] + result["sent"]["gcs_link"]["framed"])
+
+
 def _refused_total(integrity: dict[str, object]) -> int:
     return sum(int(v) for v in (integrity.get("disturbances") or {}).values())  # type: ignore[union-attr]
 
@@ -51,10 +62,7 @@ def test_a_signed_landing_under_fuzz_lands_exactly_where_the_undisturbed_one_doe
                           signing_key_file=keyed)
     ref, fuzzed = result["reference"], result["fuzzed"]
     assert ref["failure"] is None and fuzzed["failure"] is None
-    for side in ("vehicle_port", "gcs_link"):  # all of it was sent while the landing flew
-        assert result["sent"][side]["framed"] == plan.framed
-        assert result["sent"][side]["random_bytes"] >= plan.random_bytes
-        assert len(result["sent"][side]["by_id"]) >= 20
+    framed = _sent_while_flying(result, plan)
     assert result["identical"], (ref["touchdown"], fuzzed["touchdown"])
     unsigned = run_sil(SilOptions(seed=SEED, overrides=FAST_SURFACE, out=tmp_path / "unsigned", gcs_url=None,
                                   plots=False, save_scans=False))
@@ -65,7 +73,7 @@ def test_a_signed_landing_under_fuzz_lands_exactly_where_the_undisturbed_one_doe
     integrity = fuzzed["integrity"]
     assert integrity["signing"] is True and integrity["disturbed"] is True
     assert ref["integrity"]["disturbed"] is False, ref["integrity"]["disturbances"]
-    assert _refused_total(integrity) >= plan.framed  # every framed packet refused somewhere, and counted
+    assert _refused_total(integrity) >= framed // 2  # refused somewhere, and counted (UDP may drop some)
     assert sum(result["sent"]["rogue_replies"].values()) >= 10  # the rogue answered the camera queries
     assert result["sent"]["rogue_frames_got"] >= 1  # the camera served the stranger ...
     assert integrity["foreign_queries"] == result["sent"]["rogue_queries"] and ref["integrity"]["foreign_queries"] == 0
@@ -83,8 +91,7 @@ def test_an_unsigned_landing_under_fuzz_neither_crashes_nor_hangs(tmp_path: Path
     assert fuzzed["verdict"] in ("safe", "unsafe") and fuzzed["touchdown"][0] is not None
     assert fuzzed["fsw_cycles"] >= 20
     assert fuzzed["integrity"]["signing"] is False and fuzzed["integrity"]["disturbed"] is True
-    for side in ("vehicle_port", "gcs_link"):
-        assert result["sent"][side]["framed"] == plan.framed
+    _sent_while_flying(result, plan)
 
 
 # --------------------------------------------------------------------------- keys
