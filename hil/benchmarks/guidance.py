@@ -22,6 +22,7 @@ from functools import cache
 
 import numpy as np
 
+from avgs_fsw.core.contour import DescentContour
 from avgs_fsw.core.contrast import digital_foms
 from avgs_fsw.core.guidance import (
     GuidanceInputs,
@@ -32,6 +33,8 @@ from avgs_fsw.core.guidance import (
     place_for_exposure,
     step,
 )
+from avgs_fsw.core.impact import predict_impact
+from avgs_fsw.core.labrating import LabRatingParams, lab_ratings
 from avgs_fsw.core.scan import ScanRequest
 from avgs_fsw.core.spot import (
     best_spot,
@@ -113,13 +116,26 @@ def _step(repeats: int) -> Mapping[str, Sequence[float]]:
 
 
 def _per_scan(repeats: int) -> Mapping[str, Sequence[float]]:
-    """Wall time per 3 x 3 scan of 100 x 100 samples: digital and texture FOMs, the spot map (40-sample
-    windows) scored by texture, by shadows (random samples: the most shadows a scan can hold), and by the
-    relief from the shading (sun along a diagonal of the mosaic, the largest frame it is integrated in)."""
+    """Wall time per 3 x 3 scan of 100 x 100 samples: digital, texture and laboratory FOMs, the spot map
+    (40-sample windows) scored by texture, by shadows (random samples: the most shadows a scan can hold),
+    and by the relief from the shading (sun along a diagonal of the mosaic, the largest frame it is
+    integrated in); and one impact prediction from 1000 m on the contour (`predict_ms`), the cycle's other
+    fixed cost."""
     rng = np.random.default_rng(0)
     req = ScanRequest(request_id=1, center_tan=(0.0, 0.0), half_width_tan=0.17, grid=(3, 3), samples=(100, 100))
-    out: dict[str, list[float]] = {"digital_ms": [], "gradient_ms": [], "spot_ms": [], "spot_shadow_ms": [],
-                                 "spot_relief_ms": []}
+    out: dict[str, list[float]] = {"digital_ms": [], "gradient_ms": [], "lab_ms": [], "spot_ms": [],
+                                 "spot_shadow_ms": [], "spot_relief_ms": [], "predict_ms": []}
+    lab = LabRatingParams()
+    contour = DescentContour()
+    lab_ratings(rng.random((3, 3, 100, 100), dtype=np.float32), lab)  # the filter design, once a process
+    for _ in range(repeats):
+        t = time.perf_counter()
+        predict_impact((0.0, 0.0, -1000.0), (26.0, 15.0, 52.0), 1000.0, contour)
+        out["predict_ms"].append((time.perf_counter() - t) * 1e3)
+        sub = rng.random((3, 3, 100, 100), dtype=np.float32)
+        t = time.perf_counter()
+        lab_ratings(sub, lab)
+        out["lab_ms"].append((time.perf_counter() - t) * 1e3)
     for _ in range(repeats):
         sub = rng.random((3, 3, 100, 100), dtype=np.float32)
         t0 = time.perf_counter()
@@ -157,9 +173,10 @@ BENCHMARKS = [
     Benchmark(
         name="guidance.per_scan",
         run=_per_scan,
-        units={"digital_ms": "ms", "gradient_ms": "ms", "spot_ms": "ms", "spot_shadow_ms": "ms",
-               "spot_relief_ms": "ms"},
-        targets={"spot_ms": Target(10.0), "spot_shadow_ms": Target(20.0), "spot_relief_ms": Target(40.0)},
+        units={"digital_ms": "ms", "gradient_ms": "ms", "lab_ms": "ms", "spot_ms": "ms", "spot_shadow_ms": "ms",
+               "spot_relief_ms": "ms", "predict_ms": "ms"},
+        targets={"spot_ms": Target(10.0), "spot_shadow_ms": Target(20.0), "spot_relief_ms": Target(40.0),
+                 "lab_ms": Target(10.0), "predict_ms": Target(2.0)},
         default_repeats=30,
         group="guidance",
     ),

@@ -2,7 +2,6 @@
 
 import dataclasses
 import math
-import time
 
 import numpy as np
 import pytest
@@ -173,16 +172,3 @@ def test_bad_input_raises(bad: np.ndarray) -> None:
 def test_bad_scan_shape_raises() -> None:
     with pytest.raises(InputError):
         lab_ratings(np.zeros((9, 100, 100)))
-
-
-def test_nine_subframes_are_rated_in_a_few_milliseconds() -> None:
-    subs = np.random.default_rng(0).random((3, 3, LINES, ELEMENTS)).astype(np.float32)
-    lab_ratings(subs)  # warm the filter cache
-    best = min(_timed(lambda: lab_ratings(subs)) for _ in range(7))
-    assert best < 0.05, f"{best * 1e3:.1f} ms"  # a few ms on a quiet core; generous for CI
-
-
-def _timed(fn: object) -> float:
-    t0 = time.perf_counter()
-    fn()  # type: ignore[operator]
-    return time.perf_counter() - t0
