@@ -76,6 +76,14 @@ def _finite(values: tuple[float, ...], what: str) -> None:
         raise InputError(f"{what} {values}: need finite numbers")
 
 
+def _law_constants(contour: DescentContour) -> tuple[float, float, float, float, float, float, float]:
+    """The throttle law's constants: gravity, the constant-velocity altitude, the top speed, the
+    deceleration, the constant speed squared, twice the deceleration and the speed gain."""
+    decel = contour.decel_mps2
+    return (contour.gravity_mps2, contour.const_velocity_alt_m, contour.top_speed_mps, decel,
+            contour.const_speed_mps**2, 2.0 * decel, contour.speed_gain_per_s)
+
+
 def throttle_law(contour: DescentContour, accel_min_mps2: float = 0.0,
                  accel_max_mps2: float = math.inf) -> Callable[[float, float, float], float]:
     """`contour.thrust_accel_mps2` as a function of (speed, cos psi, altitude), its constants taken out.
@@ -83,13 +91,7 @@ def throttle_law(contour: DescentContour, accel_min_mps2: float = 0.0,
     The same operations in the same order (the same numbers); for the prediction's loop, which
     calls it four times a step and has the cosine already.
     """
-    g = contour.gravity_mps2
-    h_cv = contour.const_velocity_alt_m
-    top = contour.top_speed_mps
-    decel = contour.decel_mps2
-    cs2 = contour.const_speed_mps**2
-    two_decel = 2.0 * decel
-    gain = contour.speed_gain_per_s
+    g, h_cv, top, decel, cs2, two_decel, gain = _law_constants(contour)
     sqrt = math.sqrt
 
     def thrust(v: float, c: float, h: float) -> float:
@@ -111,13 +113,7 @@ def _rk4_step(contour: DescentContour, accel_min_mps2: float, accel_max_mps2: fl
               ) -> Callable[[float, float, float, float, float], tuple[float, float, float, float]]:
     """One RK4 step of the gravity turn, (V, psi, H, R) over dt, with the throttle law written into the
     derivative: the operations of `throttle_law` in the same order (the same numbers), a call less each."""
-    g = contour.gravity_mps2
-    h_cv = contour.const_velocity_alt_m
-    top = contour.top_speed_mps
-    decel = contour.decel_mps2
-    cs2 = contour.const_speed_mps**2
-    two_decel = 2.0 * decel
-    gain = contour.speed_gain_per_s
+    g, h_cv, top, decel, cs2, two_decel, gain = _law_constants(contour)
     v_ref_low = min(top, math.sqrt(cs2 + two_decel * 0.0))  # at and below the constant-velocity altitude
     sqrt, sin, cos = math.sqrt, math.sin, math.cos
 
